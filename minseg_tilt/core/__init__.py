@@ -1,0 +1,1 @@
+"""Pure estimation and stream-parsing core: numpy, scipy and the standard library only."""
