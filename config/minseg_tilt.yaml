@@ -1,0 +1,30 @@
+# minseg_tilt with the lab's values (angle-estimation-lab.txt).
+# Load with: ros2 run minseg_tilt <node> --ros-args --params-file <this file>
+# Doubles are written with a decimal point: a parameter's type follows its default.
+
+/**:
+  ros__parameters:
+    # 70 counts at ±250 deg/s (lab Preparation 8) = 70 / 131.072 deg/s, in rad/s.
+    gyro_bias: 0.009321063815277334
+    # Accelerometer offsets (lab Task 11), m/s²; `calibrate` measures them.
+    accel_bias_y: 0.0
+    accel_bias_z: 0.0
+    # 0.0: dt from the message stamps. The lab's fixed Ts is 0.04 s.
+    sample_time: 0.0
+    max_gap: 0.5
+
+complementary_estimator:
+  ros__parameters:
+    # Lab Task 10: alpha = 0.9 (time constant 0.36 s at the lab's 25 Hz).
+    alpha: 0.9
+
+driver:
+  ros__parameters:
+    port: /dev/ttyACM0
+    baud: 115200
+    protocol: auto
+    gyro_full_scale_dps: 250
+    accel_full_scale_g: 4
+    frame_id: imu_link
+    axis_remap: x y z
+    nominal_rate: 25.0

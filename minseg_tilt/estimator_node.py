@@ -1,0 +1,88 @@
+"""Shared plumbing of the estimator nodes: imu/data_raw in, one tilt angle out."""
+
+import dataclasses
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data, QoSProfile
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from minseg_tilt.core.estimators import EstimatorParams, PARAMETER_RANGES
+from minseg_tilt.parameters import check, declare_all, Spec
+
+TILT_QOS = QoSProfile(depth=10)
+
+BIAS_AND_TIMING_SPECS = (
+    Spec('gyro_bias', 0.0, 'Gyro x bias subtracted from the rate (lab Preparation 8)',
+         'rad/s', PARAMETER_RANGES['gyro_bias']),
+    Spec('accel_bias_y', 0.0, 'Accelerometer y offset subtracted from a_y (lab Task 11)',
+         'm/s^2', PARAMETER_RANGES['accel_bias_y']),
+    Spec('accel_bias_z', 0.0, 'Accelerometer z offset subtracted from a_z (lab Task 11)',
+         'm/s^2', PARAMETER_RANGES['accel_bias_z']),
+    Spec('sample_time', 0.0, 'Fixed sample time Ts (the lab uses 0.04); 0 takes dt from the '
+         'message stamps', 's', PARAMETER_RANGES['sample_time']),
+    Spec('max_gap', 0.5, 'Longest stamp gap integrated over; a longer one restarts the time '
+         'base', 's', PARAMETER_RANGES['max_gap']),
+)
+ALPHA_SPEC = Spec('alpha', 0.98, 'Complementary filter constant of lab eq. 3.2: 1 = gyro '
+                  'only, 0 = accelerometer only', '', PARAMETER_RANGES['alpha'])
+
+
+def seconds(stamp) -> float:
+    """Return a builtin_interfaces/Time as float seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class EstimatorNode(Node):
+    """Run one core estimator on every ``imu/data_raw`` sample and publish its tilt (rad).
+
+    Parameters change live: a new value applies from the next sample, without a reset.
+    ``~/reset`` (std_srvs/Trigger) restarts the estimate.
+    """
+
+    def __init__(self, node_name: str, estimator_class, topic: str,
+                 specs=BIAS_AND_TIMING_SPECS, **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self._specs = tuple(specs)
+        values = declare_all(self, self._specs)
+        self.estimator = estimator_class(self._params(values))
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._publisher = self.create_publisher(Float64, topic, TILT_QOS)
+        self.create_subscription(Imu, 'imu/data_raw', self._on_imu, qos_profile_sensor_data)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+
+    def _params(self, values: dict) -> EstimatorParams:
+        fields = {f.name for f in dataclasses.fields(EstimatorParams)}
+        return EstimatorParams(**{k: v for k, v in values.items() if k in fields})
+
+    def _current_values(self) -> dict:
+        return {spec.name: self.get_parameter(spec.name).value for spec in self._specs}
+
+    def _check_parameters(self, parameters) -> SetParametersResult:
+        reason = check(self._specs, parameters)
+        if reason is None:
+            values = self._current_values()
+            values.update({p.name: p.value for p in parameters if p.name in values})
+            try:
+                self._params(values)
+            except (TypeError, ValueError) as error:
+                reason = str(error)
+        return SetParametersResult(successful=reason is None, reason=reason or '')
+
+    def _apply_parameters(self, parameters) -> None:
+        self.estimator.params = self._params(self._current_values())
+
+    def _on_imu(self, msg: Imu) -> None:
+        w, a = msg.angular_velocity, msg.linear_acceleration
+        angle = self.estimator.update(seconds(msg.header.stamp), (w.x, w.y, w.z), (a.x, a.y, a.z))
+        if angle is not None:
+            self._publisher.publish(Float64(data=angle))
+
+    def _on_reset(self, request, response):
+        self.estimator.reset()
+        response.success = True
+        response.message = 'estimate restarted'
+        return response

@@ -1,0 +1,55 @@
+"""Run nodes the Jazzy way: clean Ctrl-C, a clear message instead of a traceback."""
+
+from collections.abc import Callable, Sequence
+import sys
+
+import rclpy
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+
+# The EventsExecutor of this rclpy build busy-loops when spun without a timeout.
+SPIN_TIMEOUT = 0.1  # s
+
+START_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException,
+                ParameterException, ValueError)
+
+
+def spin_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
+    """Start the nodes made by ``factories`` in one EventsExecutor and spin until shutdown.
+
+    Return the process exit code: 0 after Ctrl-C or shutdown, 2 when a node refuses to
+    start (a bad parameter value, e.g. from ``--params-file``), with the reason on stderr.
+    """
+    rclpy.init(args=args)
+    nodes: list[Node] = []
+    executor = None
+    try:
+        try:
+            nodes = [factory() for factory in factories]
+        except START_ERRORS as error:
+            print(f'minseg_tilt: cannot start: {error}', file=sys.stderr)
+            return 2
+        executor = EventsExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main_for(factory: Callable[[], Node]) -> Callable[[list[str] | None], None]:
+    """Return a console-script ``main(args=None)`` that spins one node."""
+    def main(args: list[str] | None = None) -> None:
+        sys.exit(spin_nodes([factory], args))
+    return main
