@@ -13,3 +13,7 @@ class AccelEstimatorNode(EstimatorNode):
 
 
 main = main_for(AccelEstimatorNode)
+
+
+if __name__ == '__main__':
+    main()

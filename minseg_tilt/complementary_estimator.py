@@ -14,3 +14,7 @@ class ComplementaryEstimatorNode(EstimatorNode):
 
 
 main = main_for(ComplementaryEstimatorNode)
+
+
+if __name__ == '__main__':
+    main()

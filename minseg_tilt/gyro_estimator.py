@@ -13,3 +13,7 @@ class GyroEstimatorNode(EstimatorNode):
 
 
 main = main_for(GyroEstimatorNode)
+
+
+if __name__ == '__main__':
+    main()

@@ -18,7 +18,7 @@ class Spec:
     description: str
     unit: str = ''
     limits: tuple[float, float] | None = None   # inclusive; enforced by rclpy on every set
-    choices: tuple[str, ...] | None = None      # allowed strings; enforced by :func:`check`
+    choices: tuple | None = None                # allowed values; enforced by :func:`check`
     read_only: bool = False                     # needs a restart to change
 
     def descriptor(self) -> ParameterDescriptor:
@@ -34,13 +34,13 @@ class Spec:
                 descriptor.integer_range = [
                     IntegerRange(from_value=int(low), to_value=int(high), step=1)]
         if self.choices is not None:
-            descriptor.additional_constraints = 'one of: ' + ', '.join(self.choices)
+            descriptor.additional_constraints = 'one of: ' + ', '.join(map(str, self.choices))
         return descriptor
 
     def problem(self, value: Any) -> str | None:
         """Return why ``value`` is not allowed beyond type and range, or None."""
         if self.choices is not None and value not in self.choices:
-            return f'{self.name} must be one of {", ".join(self.choices)}; got {value!r}'
+            return f'{self.name} must be one of {", ".join(map(str, self.choices))}; got {value!r}'
         return None
 
 

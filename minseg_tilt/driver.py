@@ -1,0 +1,208 @@
+"""Node ``driver``: the MinSeg's serial stream to ``imu/data_raw`` (sensor_msgs/Imu, REP 145)."""
+
+import math
+import threading
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+import serial
+from sensor_msgs.msg import Imu
+
+from minseg_tilt.core.device_clock import DeviceClock
+from minseg_tilt.core.mounting import AxisRemap
+from minseg_tilt.core.protocol import RawSample, StreamParser
+from minseg_tilt.core.scaling import (accel_counts_per_m_s2, ACCEL_FULL_SCALES_G,
+                                      gyro_counts_per_rad_s, GYRO_FULL_SCALES_DPS)
+from minseg_tilt.parameters import check, declare_all, Spec
+from minseg_tilt.spin import main_for
+
+PROTOCOLS = ('auto', 'binary', 'csv', 'i2cdevlib')
+READ_TIMEOUT = 0.05  # s; how long a read waits, and so how soon a stop or reopen is seen
+
+SPECS = (
+    Spec('port', '/dev/ttyACM0', 'Serial device of the MinSeg (a symlink is fine)'),
+    Spec('baud', 115200, 'Serial baud rate', 'bit/s', (300, 4_000_000)),
+    Spec('protocol', 'auto', 'Wire format; auto decides per frame or line', choices=PROTOCOLS),
+    Spec('gyro_full_scale_dps', 250, 'Gyro full scale configured on the MPU-6050', 'deg/s',
+         choices=GYRO_FULL_SCALES_DPS),
+    Spec('accel_full_scale_g', 4, 'Accelerometer full scale configured on the MPU-6050', 'g',
+         choices=ACCEL_FULL_SCALES_G),
+    Spec('frame_id', 'imu_link', 'frame_id of the published messages'),
+    Spec('axis_remap', 'x y z', 'Signed sensor axis for body x, y, z (lab Task 9), e.g. '
+         '"-y x z"; must be a rotation'),
+    Spec('angular_velocity_stddev', 0.0012, 'Gyro noise standard deviation for the covariance',
+         'rad/s', (0.0, 10.0)),
+    Spec('linear_acceleration_stddev', 0.04, 'Accelerometer noise standard deviation for the '
+         'covariance', 'm/s^2', (0.0, 100.0)),
+    Spec('nominal_rate', 100.0, 'Sample rate the board is set to; smooths arrival stamps of '
+         'formats without a device clock', 'Hz', (1.0, 10000.0), read_only=True),
+    Spec('reconnect_period', 1.0, 'Wait between attempts to open a missing port', 's',
+         (0.01, 60.0)),
+)
+REOPEN_ON = {'port', 'baud', 'protocol'}
+
+
+class Conversion:
+    """Raw counts to body-frame SI values, from the driver's parameters."""
+
+    def __init__(self, values: dict) -> None:
+        self.rad_s_per_count = 1.0 / gyro_counts_per_rad_s(values['gyro_full_scale_dps'])
+        self.m_s2_per_count = 1.0 / accel_counts_per_m_s2(values['accel_full_scale_g'])
+        self.remap = AxisRemap.parse(values['axis_remap'])
+        self.frame_id = values['frame_id']
+        gyro_var = values['angular_velocity_stddev'] ** 2
+        accel_var = values['linear_acceleration_stddev'] ** 2
+        self.gyro_covariance = [gyro_var, 0.0, 0.0, 0.0, gyro_var, 0.0, 0.0, 0.0, gyro_var]
+        self.accel_covariance = [accel_var, 0.0, 0.0, 0.0, accel_var, 0.0, 0.0, 0.0, accel_var]
+
+    def message(self, sample: RawSample, stamp: float) -> Imu:
+        """Return the Imu message for one sample stamped ``stamp`` (s)."""
+        msg = Imu()
+        msg.header.frame_id = self.frame_id
+        sec = math.floor(stamp)
+        msg.header.stamp.sec = sec
+        msg.header.stamp.nanosec = min(int((stamp - sec) * 1e9), 999_999_999)
+        msg.orientation_covariance[0] = -1.0  # REP 145: no orientation estimate
+        w = msg.angular_velocity
+        w.x, w.y, w.z = self.remap.apply([c * self.rad_s_per_count for c in sample.gyro])
+        a = msg.linear_acceleration
+        a.x, a.y, a.z = self.remap.apply([c * self.m_s2_per_count for c in sample.accel])
+        msg.angular_velocity_covariance = self.gyro_covariance
+        msg.linear_acceleration_covariance = self.accel_covariance
+        return msg
+
+
+class DriverNode(Node):
+    """Read the MinSeg's serial stream on a thread of its own and publish ``imu/data_raw``.
+
+    The executor stays free for parameter and other services. A port that cannot be opened
+    or that vanishes gives one log line and is retried every ``reconnect_period`` s.
+    ``port``, ``baud`` and ``protocol`` reopen the port when changed; the others apply from
+    the next sample.
+    """
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('driver', **kwargs)
+        values = declare_all(self, SPECS)
+        self._conversion = Conversion(values)
+        self.protocol = values['protocol']
+        self.parser = StreamParser(self.protocol)
+        self.clock = DeviceClock(values['nominal_rate'])
+        self.connected = False
+        self.last_error = ''
+        self._reopen = threading.Event()
+        self._stop = threading.Event()
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._publisher = self.create_publisher(Imu, 'imu/data_raw', qos_profile_sensor_data)
+        self._reader = threading.Thread(target=self._read_forever, name='minseg_serial',
+                                        daemon=True)
+        self._reader.start()
+
+    def _values(self, parameters=()) -> dict:
+        values = {spec.name: self.get_parameter(spec.name).value for spec in SPECS}
+        values.update({p.name: p.value for p in parameters if p.name in values})
+        return values
+
+    def _check_parameters(self, parameters) -> SetParametersResult:
+        reason = check(SPECS, parameters)
+        if reason is None:
+            try:
+                Conversion(self._values(parameters))
+            except ValueError as error:
+                reason = str(error)
+        return SetParametersResult(successful=reason is None, reason=reason or '')
+
+    def _apply_parameters(self, parameters) -> None:
+        values = self._values()
+        self._conversion = Conversion(values)
+        if any(p.name in REOPEN_ON for p in parameters):
+            self._reopen.set()
+
+    def _read_forever(self) -> None:
+        port = None
+        reported = None
+        while not self._stop.is_set():
+            if port is None:
+                port, error = self._open()
+                if port is None:
+                    if error != reported:
+                        self.get_logger().warn(
+                            f'{error}; retrying every {self._reconnect_period():g} s')
+                        reported = error
+                    self._stop.wait(self._reconnect_period())
+                    continue
+                reported = None
+            try:
+                data = port.read(max(1, port.in_waiting))
+            except (serial.SerialException, OSError) as error:
+                self._lost(port, f'lost {port.port}: {error}')
+                port = None
+                continue
+            if self._reopen.is_set():
+                self._close(port)
+                port = None
+                continue
+            if data:
+                self._publish(self.parser.feed(data))
+        if port is not None:
+            self._close(port)
+
+    def _reconnect_period(self) -> float:
+        return self.get_parameter('reconnect_period').value
+
+    def _open(self):
+        values = self._values()
+        self._reopen.clear()
+        try:
+            port = serial.Serial(values['port'], values['baud'], timeout=READ_TIMEOUT)
+        except (serial.SerialException, OSError, ValueError) as error:
+            self.last_error = f'cannot open {values["port"]}: {error}'
+            return None, self.last_error
+        if values['protocol'] != self.protocol:
+            self.protocol = values['protocol']
+            self.parser = StreamParser(self.protocol)
+        else:
+            self.parser.reset()
+        self.clock.reanchor()
+        self.connected = True
+        self.get_logger().info(
+            f'reading {values["port"]} at {values["baud"]} baud, protocol {values["protocol"]}')
+        return port, ''
+
+    def _lost(self, port, message: str) -> None:
+        self.last_error = message
+        self.get_logger().warn(message)
+        self._close(port)
+
+    def _close(self, port) -> None:
+        self.connected = False
+        try:
+            port.close()
+        except (serial.SerialException, OSError):
+            pass
+
+    def _publish(self, samples: list[RawSample]) -> None:
+        for text in self.parser.pop_messages():
+            self.get_logger().info(f'board says: {text}')
+        if not samples:
+            return
+        arrival = self.get_clock().now().nanoseconds * 1e-9
+        conversion = self._conversion
+        for sample in samples:
+            stamp = self.clock.stamp(arrival, sample.t_us)
+            self._publisher.publish(conversion.message(sample, stamp))
+
+    def destroy_node(self) -> None:
+        """Stop the reader thread and release the port, then destroy the node."""
+        self._stop.set()
+        self._reader.join(timeout=2.0)
+        super().destroy_node()
+
+
+main = main_for(DriverNode)
+
+
+if __name__ == '__main__':
+    main()
