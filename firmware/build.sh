@@ -107,7 +107,7 @@ for board in "${boards[@]}"; do
     build="$out/$board"
     log="$out/$board.log"  # beside, not inside: arduino-builder empties the build path
     mkdir -p "$build"
-    if ! timeout "$build_timeout_s" arduino-builder -compile -warnings all -ide-version 10819 \
+    if ! timeout "$build_timeout_s" arduino-builder -compile -verbose -warnings all -ide-version 10819 \
             -hardware "$hardware" -hardware "$builder_platform" -tools /usr/bin \
             -fqbn "$fqbn" -build-path "$build" \
             -prefs "compiler.cpp.extra_flags=$extra_flags" "$sketch" >"$log" 2>&1
@@ -117,7 +117,7 @@ for board in "${boards[@]}"; do
         status=1
         continue
     fi
-    grep -E 'minseg_imu_stream.*warning:' "$log" >&2 || true
+    grep -E '(minseg_imu_stream|/sketch/).*warning:' "$log" >&2 || true
     read -r text data bss < <(avr-size -A "$build/minseg_imu_stream.ino.elf" | awk '
         $1 == ".text" { t = $2 } $1 == ".data" { d = $2 } $1 == ".bss" { b = $2 }
         END { print t + 0, d + 0, b + 0 }')

@@ -1,5 +1,5 @@
 /*
- * Host-side check of the firmware's frame encoder and MPU-6050 rate settings.
+ * Host-side check of the firmware's frame encoder and its MPU-6050 low-pass filter choice.
  *
  * Compiles minseg_frame.h and mpu6050_config.h, exactly as the sketch includes them, with the
  * machine's C compiler, so test/test_firmware.py can hold their output against the Python
@@ -11,7 +11,7 @@
  *   minseg_frame_check rates      no input
  *
  * counts and registers print one frame per input line as 25 hex bytes; crc prints 0xXXXX;
- * rates prints "rate_hz dlpf_cfg accel_bw_hz gyro_bw_hz smplrt_div" for 25..1000 Hz.
+ * rates prints "rate_hz dlpf_cfg accel_bw_hz gyro_bw_hz" for every rate from 25 to 1000 Hz.
  * A malformed or out-of-range input line is an error (exit status 2).
  */
 #include <stdio.h>
@@ -130,8 +130,8 @@ static int print_rates(void)
     uint16_t rate;
     for (rate = 25; rate <= 1000; ++rate) {
         uint8_t cfg = mpu6050_dlpf_for_rate(rate);
-        printf("%u %u %u %u %u\n", rate, cfg, mpu6050_accel_bandwidth_hz(cfg),
-               mpu6050_gyro_bandwidth_hz(cfg), mpu6050_sample_rate_divider(rate));
+        printf("%u %u %u %u\n", rate, cfg, mpu6050_accel_bandwidth_hz(cfg),
+               mpu6050_gyro_bandwidth_hz(cfg));
     }
     return 0;
 }

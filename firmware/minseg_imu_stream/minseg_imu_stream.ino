@@ -6,8 +6,9 @@
  *
  * Every 1/RATE_HZ s, on a schedule kept by micros(), the sketch reads the 14 data bytes at
  * ACCEL_XOUT_H in one I2C burst and sends them with a sequence number, the micros() of the
- * read and a CRC. Full scales are the driver's defaults (+-250 deg/s, +-4 g); the digital
- * low-pass filter is the widest one below the Nyquist frequency RATE_HZ / 2. Raw counts only:
+ * read and a CRC. Full scales are the driver's defaults (+-250 deg/s, +-4 g); the sensor
+ * samples at 1 kHz behind the widest digital low-pass filter that lies below the Nyquist
+ * frequency RATE_HZ / 2, so each read gets a sample at most 1 ms old. Raw counts only:
  * scaling is the driver's job.
  *
  * Status goes out as text lines starting with '#', which the driver logs. While the
@@ -42,8 +43,12 @@
 // HardwareSerial runs the UART at F_CPU / (8 (UBRR + 1)): at 16 MHz 115200 becomes 117647
 // and 230400 becomes 222222, while 250000, 500000 and 1000000 are exact. A frame is 25 bytes
 // of 10 bits (8N1), so the line must carry RATE_HZ * 250 bit/s.
-#define UART_UBRR ((F_CPU / 4 / BAUD - 1) / 2)
-#define UART_ACTUAL_BAUD (F_CPU / (8 * (UART_UBRR + 1)))
+// (57600 on a 16 MHz board is set up without U2X, as the USB bridge's firmware does too.)
+#if F_CPU == 16000000L && BAUD == 57600
+#define UART_ACTUAL_BAUD (F_CPU / (16 * ((F_CPU / 8 / BAUD - 1) / 2 + 1)))
+#else
+#define UART_ACTUAL_BAUD (F_CPU / (8 * ((F_CPU / 4 / BAUD - 1) / 2 + 1)))
+#endif
 #if RATE_HZ * 250L > UART_ACTUAL_BAUD
 #error "BAUD cannot carry RATE_HZ frames per second: each frame is 250 bits on 8N1"
 #endif
@@ -112,7 +117,7 @@ void reportMissingSensor(bool answered, uint8_t whoAmI)
   Serial.print(F("; retrying in 1 s\n"));
 }
 
-void reportReady(uint8_t dlpfCfg, uint8_t divider)
+void reportReady(uint8_t dlpfCfg)
 {
   Serial.print(F("# MPU-6050 ready: +-250 deg/s, +-4 g, DLPF_CFG "));
   Serial.print(dlpfCfg);
@@ -120,9 +125,9 @@ void reportReady(uint8_t dlpfCfg, uint8_t divider)
   Serial.print(mpu6050_accel_bandwidth_hz(dlpfCfg));
   Serial.print(F(" Hz, gyro "));
   Serial.print(mpu6050_gyro_bandwidth_hz(dlpfCfg));
-  Serial.print(F(" Hz), SMPLRT_DIV "));
-  Serial.print(divider);
-  Serial.print('\n');
+  Serial.print(F(" Hz), sampled at "));
+  Serial.print(MPU6050_FILTERED_OUTPUT_HZ);
+  Serial.print(F(" Hz\n"));
 }
 
 // Check WHO_AM_I, reset and configure the MPU-6050; return true once it took every setting.
@@ -136,12 +141,11 @@ bool startSensor()
     return false;
   }
   const uint8_t dlpfCfg = mpu6050_dlpf_for_rate(RATE_HZ);
-  const uint8_t divider = mpu6050_sample_rate_divider(RATE_HZ);
   bool configured = writeRegister(MPU6050_REG_PWR_MGMT_1, MPU6050_PWR_DEVICE_RESET);
   delay(kResetSettleMs);
   configured = configured
                && writeRegister(MPU6050_REG_PWR_MGMT_1, MPU6050_PWR_CLOCK_PLL_GYRO_X)
-               && writeRegister(MPU6050_REG_SMPLRT_DIV, divider)
+               && writeRegister(MPU6050_REG_SMPLRT_DIV, MPU6050_SMPLRT_DIV_1_KHZ)
                && writeRegister(MPU6050_REG_CONFIG, dlpfCfg)
                && writeRegister(MPU6050_REG_GYRO_CONFIG, MPU6050_GYRO_FS_250_DPS)
                && writeRegister(MPU6050_REG_ACCEL_CONFIG, MPU6050_ACCEL_FS_4_G);
@@ -150,7 +154,7 @@ bool startSensor()
     return false;
   }
   delay(kGyroStartupMs);
-  reportReady(dlpfCfg, divider);
+  reportReady(dlpfCfg);
   return true;
 }
 

@@ -1,6 +1,6 @@
 /*
- * MPU-6050 registers the sketch writes, and the choice of digital low-pass filter and sample
- * rate divider for a frame rate (MPU-6000/6050 Register Map rev 4.2, sections 4.2-4.6).
+ * MPU-6050 registers the sketch writes, and the choice of digital low-pass filter for a
+ * frame rate (MPU-6000/6050 Register Map rev 4.2, sections 4.2-4.6).
  *
  * Plain C99 that is also valid C++, compiled into the sketch and into the host-side check.
  */
@@ -23,8 +23,15 @@
 #define MPU6050_GYRO_FS_250_DPS 0x00u      /* FS_SEL = 0: +-250 deg/s, 131 counts per deg/s */
 #define MPU6050_ACCEL_FS_4_G 0x08u         /* AFS_SEL = 1: +-4 g, 8192 counts per g */
 
-/* With the DLPF on (DLPF_CFG 1..6) the gyro output rate is 1 kHz. */
+/*
+ * With the DLPF on (DLPF_CFG 1..6) the sample rate is 1 kHz / (1 + SMPLRT_DIV). The sketch
+ * keeps it at 1 kHz whatever RATE_HZ is: the DLPF does the anti-aliasing, and a read then
+ * never gets a sample older than 1 ms nor the same sample twice (RATE_HZ <= 500), whereas a
+ * divider matched to RATE_HZ would let the two free-running clocks beat and hand out
+ * samples up to a whole frame period old.
+ */
 #define MPU6050_FILTERED_OUTPUT_HZ 1000u
+#define MPU6050_SMPLRT_DIV_1_KHZ 0x00u
 #define MPU6050_DLPF_CFG_MIN 1u
 #define MPU6050_DLPF_CFG_MAX 6u
 
@@ -74,16 +81,6 @@ static inline uint8_t mpu6050_dlpf_for_rate(uint16_t rate_hz)
         }
     }
     return MPU6050_DLPF_CFG_MAX;
-}
-
-/*
- * Return SMPLRT_DIV for rate_hz (1..1000): sample rate = 1 kHz / (1 + SMPLRT_DIV), rounded so
- * that the sensor refreshes its registers at least as often as the sketch reads them.
- */
-static inline uint8_t mpu6050_sample_rate_divider(uint16_t rate_hz)
-{
-    uint16_t ratio = (uint16_t)(MPU6050_FILTERED_OUTPUT_HZ / rate_hz);
-    return (uint8_t)(ratio - 1u);
 }
 
 #endif /* MPU6050_CONFIG_H */
