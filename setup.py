@@ -28,6 +28,7 @@ setup(
             'accel_estimator = minseg_tilt.accel_estimator:main',
             'complementary_estimator = minseg_tilt.complementary_estimator:main',
             'demo = minseg_tilt.demo:main',
+            'sim = minseg_tilt.sim:main',
         ],
     },
 )

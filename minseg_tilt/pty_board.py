@@ -1,4 +1,5 @@
-"""A stand-in serial device: a pseudo-terminal the simulated MinSeg writes to.
+"""
+A stand-in serial device: a pseudo-terminal the simulated MinSeg writes to.
 
 A reader (the driver, pyserial) opens ``PtyBoard.path`` (or the ``link`` symlink) as it would
 open /dev/ttyACM0. The board keeps a slave descriptor of its own so the device persists

@@ -1,4 +1,5 @@
-"""Simulated MinSeg: a scripted lab session seen through an MPU-6050 sensor model.
+"""
+Simulated MinSeg: a scripted lab session seen through an MPU-6050 sensor model.
 
 Kinematics (the tilt plane): world Y is horizontal, Z up. The body axes in the world are
 y_b = (cos θ, sin θ) and z_b = (-sin θ, cos θ), so θ = 0 lies flat and θ = -π/2 stands on
@@ -33,7 +34,8 @@ _BLOCK = 256  # samples computed per vectorised step, by simulate() and the gene
 
 
 def _smoothstep(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return the quintic S(u) = 10u³ - 15u⁴ + 6u⁵ and its first two derivatives in u.
+    """
+    Return the quintic S(u) = 10u³ - 15u⁴ + 6u⁵ and its first two derivatives in u.
 
     u is clipped to [0, 1]; S has zero slope and curvature at both ends.
     """
@@ -104,7 +106,8 @@ class Hold:
 
 @dataclass(frozen=True)
 class Move:
-    """Rotate smoothly (quintic, rest to rest) to ``to_angle`` rad in ``duration`` s.
+    """
+    Rotate smoothly (quintic, rest to rest) to ``to_angle`` rad in ``duration`` s.
 
     The peak rate is 1.875·Δθ/duration.
     """
@@ -130,7 +133,8 @@ class Move:
 
 @dataclass(frozen=True)
 class Sway:
-    """Tilt back and forth around the angle reached so far (the lab's Task 6).
+    """
+    Tilt back and forth around the angle reached so far (the lab's Task 6).
 
     θ = θ0 + amplitude·w(τ)·sin(2π·frequency·τ), amplitude in rad, frequency in Hz, w a
     quintic envelope ramping over ``ramp`` s at both ends.
@@ -159,7 +163,8 @@ class Sway:
 
 @dataclass(frozen=True)
 class Shake:
-    """Move the axle sideways at a constant tilt (the lab's Task 8).
+    """
+    Move the axle sideways at a constant tilt (the lab's Task 8).
 
     s(τ) = (peak_accel/ω²)·w(τ)·sin(ωτ) with ω = 2π·frequency (Hz), so the axle's
     horizontal acceleration peaks near ``peak_accel`` m/s²; w ramps over ``ramp`` s.
@@ -202,7 +207,8 @@ class Kinematics:
 
 @dataclass(frozen=True)
 class Session:
-    """A scripted sequence of segments, played from ``start_angle`` rad at t = 0.
+    """
+    A scripted sequence of segments, played from ``start_angle`` rad at t = 0.
 
     ``imu_height`` is the IMU's height above the wheel axle when standing (m). Before 0 the
     session is at its start, after its end it holds the last state.
@@ -251,7 +257,8 @@ class Session:
         return Kinematics(*out)
 
     def specific_force(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
-        """Return the specific force (a_y, a_z) in m/s² along the body axes at the IMU.
+        """
+        Return the specific force (a_y, a_z) in m/s² along the body axes at the IMU.
 
         p = axle - h·(cos θ, sin θ), f = p'' + (0, g), a_y = f·y_b, a_z = f·z_b.
         """
@@ -265,7 +272,8 @@ class Session:
 
 
 def lab_session(imu_height: float = 0.1) -> Session:
-    """Return the scripted 60 s lab session (see the module docstring for the frame).
+    """
+    Return the scripted 60 s lab session (see the module docstring for the frame).
 
     Flat and still (bias visible), stand up to -90°, stand, slow tilting ±25° at 0.2 Hz
     (Task 6), a fast rotation to -10° peaking at 375 °/s (Task 7: the gyro clips, so its
@@ -297,7 +305,8 @@ def still_session(duration_s: float = 10.0, angle: float = 0.0) -> Session:
 
 @dataclass(frozen=True)
 class SensorModel:
-    """MPU-6050 error model, in the units the fields name.
+    """
+    MPU-6050 error model, in the units the fields name.
 
     Defaults: the lab's gyro bias of 70 counts on x (Preparation 8); the datasheet's noise
     densities, 0.005 °/s/√Hz (gyro) and 400 µg/√Hz (accelerometer), taken as white with a
@@ -348,7 +357,8 @@ class SensorModel:
         return int(round((self.temperature_c - 36.53) * 340.0))
 
     def gyro_noise_std(self, rate_hz: float, *, with_quantisation: bool = False) -> float:
-        """Return the gyro noise standard deviation of one sample (rad/s) at rate_hz.
+        """
+        Return the gyro noise standard deviation of one sample (rad/s) at rate_hz.
 
         White noise only, or with the rounding to counts added (variance 1/12 count²).
         """
@@ -356,7 +366,8 @@ class SensorModel:
         return _with_rounding(white, self.gyro_scale, with_quantisation)
 
     def accel_noise_std(self, rate_hz: float, *, with_quantisation: bool = False) -> float:
-        """Return the accelerometer noise standard deviation of one sample (m/s²), per axis.
+        """
+        Return the accelerometer noise standard deviation of one sample (m/s²), per axis.
 
         White noise only, or with the rounding to counts added (variance 1/12 count²).
         """
@@ -422,7 +433,8 @@ class _BlockSource:
 
 @dataclass(frozen=True)
 class SimRecording:
-    """A simulated run: sample times t (s), true angle (rad) and rate (rad/s), raw counts.
+    """
+    A simulated run: sample times t (s), true angle (rad) and rate (rad/s), raw counts.
 
     ``counts`` is (N, 6) int16 in ax ay az gx gy gz order; ``seq`` and ``t_us`` are what the
     board's binary frames carry (uint16, uint32 device micros()).
@@ -464,7 +476,8 @@ def _raw_sample(counts: np.ndarray, temp: int, seq: int, t_us: int) -> RawSample
 
 def simulate(session: Session, rate_hz: float, model: SensorModel = SensorModel(),
              seed: int = 0, *, seq_start: int = 0, t_us_start: int = 0) -> SimRecording:
-    """Simulate one pass of ``session`` sampled at rate_hz (Hz), t = k/rate_hz for t < end.
+    """
+    Simulate one pass of ``session`` sampled at rate_hz (Hz), t = k/rate_hz for t < end.
 
     ``seed`` fixes the noise; ``seq_start`` and ``t_us_start`` set the device's sequence
     number and micros() at the first sample (to exercise their wrap-around).
@@ -482,7 +495,8 @@ def simulate(session: Session, rate_hz: float, model: SensorModel = SensorModel(
 
 
 class SimulatedMinSeg:
-    """Produce the samples of simulate() one at a time, for a live stand-in board.
+    """
+    Produce the samples of simulate() one at a time, for a live stand-in board.
 
     With ``loop`` the session starts over after each pass while t, seq and t_us run on
     (the noise keeps coming from the same generator); without it the iteration ends after
@@ -514,7 +528,8 @@ class SimulatedMinSeg:
         return not self._source.loop and self.index >= self.samples_per_pass
 
     def next_sample(self) -> tuple[float, float, RawSample]:
-        """Return (t s, true angle rad, RawSample) of the next sample.
+        """
+        Return (t s, true angle rad, RawSample) of the next sample.
 
         Raises StopIteration when a non-looping session has ended.
         """
