@@ -70,9 +70,13 @@ install_toolchain() {
     }
     if ! apt_install; then
         timeout "$apt_timeout_s" apt-get update -qq >>"$log" 2>&1 || true
-        apt_install || { tail -n 5 "$log" >&2; unavailable "apt-get install ${packages[*]} failed"; }
+        if ! apt_install; then
+            tail -n 5 "$log" >&2
+            unavailable "apt-get install ${packages[*]} failed"
+        fi
     fi
     toolchain_present || unavailable "installed ${packages[*]} but the toolchain is incomplete"
+    rm -f "$log"
 }
 
 toolchain_present || install_toolchain
@@ -107,9 +111,9 @@ for board in "${boards[@]}"; do
     build="$out/$board"
     log="$out/$board.log"  # beside, not inside: arduino-builder empties the build path
     mkdir -p "$build"
-    if ! timeout "$build_timeout_s" arduino-builder -compile -verbose -warnings all -ide-version 10819 \
-            -hardware "$hardware" -hardware "$builder_platform" -tools /usr/bin \
-            -fqbn "$fqbn" -build-path "$build" \
+    if ! timeout "$build_timeout_s" arduino-builder -compile -verbose -warnings all \
+            -ide-version 10819 -hardware "$hardware" -hardware "$builder_platform" \
+            -tools /usr/bin -fqbn "$fqbn" -build-path "$build" \
             -prefs "compiler.cpp.extra_flags=$extra_flags" "$sketch" >"$log" 2>&1
     then
         echo "$board ($mcu): build failed, see $log" >&2
