@@ -1,4 +1,5 @@
-"""``demo``: the whole pipeline live, then a plot and each estimator's RMS error.
+"""
+``demo``: the whole pipeline live, then a plot and each estimator's RMS error.
 
 Starts the simulated MinSeg (or uses a real board with ``--port``), the driver and the three
 estimators as separate ROS processes talking over DDS, shows their estimates beside the true
@@ -15,15 +16,14 @@ import sys
 import tempfile
 import time
 
+from minseg_tilt.core.estimators import wrap_angle
+from minseg_tilt.core.simulation import lab_session
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64
-
-from minseg_tilt.core.estimators import wrap_angle
-from minseg_tilt.core.simulation import lab_session
 
 ESTIMATES = ('gyro', 'accel', 'complementary')
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'minseg_tilt.yaml'
@@ -63,7 +63,8 @@ class Scope(Node):
 
 
 def aligned_errors(series: dict[str, Series]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Return each estimate's (arrival time s, wrapped error rad) against the latest truth.
+    """
+    Return each estimate's (arrival time s, wrapped error rad) against the latest truth.
 
     The sim publishes the truth right after writing the sample, so the truth that arrived
     last before an estimate is the truth of that estimate's sample.
@@ -163,7 +164,7 @@ def main(args: list[str] | None = None) -> None:
                         f'{lab_session().duration:.0f} s; with --port until Ctrl-C)')
     parser.add_argument('--port', help='serial device of a real MinSeg instead of the sim')
     parser.add_argument('--rate', type=float, default=25.0,
-                        help='sample rate in Hz (the sim\'s; the board\'s with --port)')
+                        help="sample rate in Hz (the sim's; the board's with --port)")
     parser.add_argument('--protocol', default='binary', choices=('binary', 'csv', 'i2cdevlib'),
                         help='wire format the sim streams')
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out'),

@@ -3,12 +3,6 @@
 import math
 import threading
 
-from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
-import serial
-from sensor_msgs.msg import Imu
-
 from minseg_tilt.core.device_clock import DeviceClock
 from minseg_tilt.core.mounting import AxisRemap
 from minseg_tilt.core.protocol import RawSample, StreamParser
@@ -16,6 +10,11 @@ from minseg_tilt.core.scaling import (accel_counts_per_m_s2, ACCEL_FULL_SCALES_G
                                       gyro_counts_per_rad_s, GYRO_FULL_SCALES_DPS)
 from minseg_tilt.parameters import check, declare_all, Spec
 from minseg_tilt.spin import main_for
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Imu
+import serial
 
 PROTOCOLS = ('auto', 'binary', 'csv', 'i2cdevlib')
 READ_TIMEOUT = 0.05  # s; how long a read waits, and so how soon a stop or reopen is seen
@@ -74,7 +73,8 @@ class Conversion:
 
 
 class DriverNode(Node):
-    """Read the MinSeg's serial stream on a thread of its own and publish ``imu/data_raw``.
+    """
+    Read the MinSeg's serial stream on a thread of its own and publish ``imu/data_raw``.
 
     The executor stays free for parameter and other services. A port that cannot be opened
     or that vanishes gives one log line and is retried every ``reconnect_period`` s.

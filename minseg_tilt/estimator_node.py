@@ -2,15 +2,14 @@
 
 import dataclasses
 
+from minseg_tilt.core.estimators import EstimatorParams, PARAMETER_RANGES
+from minseg_tilt.parameters import check, declare_all, Spec
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
-
-from minseg_tilt.core.estimators import EstimatorParams, PARAMETER_RANGES
-from minseg_tilt.parameters import check, declare_all, Spec
 
 TILT_QOS = QoSProfile(depth=10)
 
@@ -36,7 +35,8 @@ def seconds(stamp) -> float:
 
 
 class EstimatorNode(Node):
-    """Run one core estimator on every ``imu/data_raw`` sample and publish its tilt (rad).
+    """
+    Run one core estimator on every ``imu/data_raw`` sample and publish its tilt (rad).
 
     Parameters change live: a new value applies from the next sample, without a reset.
     ``~/reset`` (std_srvs/Trigger) restarts the estimate.

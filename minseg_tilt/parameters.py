@@ -45,7 +45,8 @@ class Spec:
 
 
 def declare_all(node: Node, specs: Sequence[Spec]) -> dict[str, Any]:
-    """Declare every spec on ``node`` and return the values it starts with.
+    """
+    Declare every spec on ``node`` and return the values it starts with.
 
     A start-up value (``-p`` or ``--params-file``) of the wrong type or out of range makes
     rclpy raise; one that breaks ``choices`` raises ValueError with the reason. Either way

@@ -18,7 +18,8 @@ START_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException,
 
 
 def spin_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
-    """Start the nodes made by ``factories`` in one EventsExecutor and spin until shutdown.
+    """
+    Start the nodes made by ``factories`` in one EventsExecutor and spin until shutdown.
 
     Return the process exit code: 0 after Ctrl-C or shutdown, 2 when a node refuses to
     start (a bad parameter value, e.g. from ``--params-file``), with the reason on stderr.

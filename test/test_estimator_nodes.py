@@ -5,19 +5,18 @@ import pathlib
 import subprocess
 import sys
 
-import numpy as np
-import pytest
-from rclpy.parameter import Parameter
-from sensor_msgs.msg import Imu
-from std_msgs.msg import Float64
-from std_srvs.srv import Trigger
-
 from minseg_tilt.accel_estimator import AccelEstimatorNode
 from minseg_tilt.complementary_estimator import ComplementaryEstimatorNode
 from minseg_tilt.core.estimators import (AccelTilt, ComplementaryFilter, EstimatorParams,
                                          GyroIntegrator)
 from minseg_tilt.gyro_estimator import GyroEstimatorNode
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
 from ros_harness import wait_for
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'minseg_tilt.yaml'
 NODES = [

@@ -2,16 +2,15 @@
 
 import math
 
-import numpy as np
-import pytest
-from scipy import signal
-
 from minseg_tilt.core.estimators import (accel_lowpass, AccelTilt, ComplementaryFilter,
-                                         EstimatorParams, GyroIntegrator, gyro_highpass,
+                                         EstimatorParams, gyro_highpass, GyroIntegrator,
                                          time_constant, wrap_angle)
 from minseg_tilt.core.scaling import (accel_counts_per_m_s2, gyro_counts_per_rad_s,
                                       STANDARD_GRAVITY, temperature_celsius)
 from minseg_tilt.core.timing import classify_steps, SampleTimer, Step
+import numpy as np
+import pytest
+from scipy import signal
 
 FLAT = (0.0, 0.0, 9.81)
 STANDING = (0.0, -9.81, 0.0)

@@ -1,4 +1,5 @@
-"""The lab's three tilt estimators: gyro integration, accelerometer tilt, complementary filter.
+"""
+The lab's three tilt estimators: gyro integration, accelerometer tilt, complementary filter.
 
 All angles are radians about the MinSeg body x axis (the lab's Figure 3.2): 0 lying flat
 with the battery holder down, -pi/2 standing on its wheels. Rates are rad/s,
@@ -15,10 +16,9 @@ from collections.abc import Sequence
 import dataclasses
 import math
 
+from minseg_tilt.core.timing import classify_steps, is_finite, SampleTimer, Step
 import numpy as np
 from scipy import signal
-
-from minseg_tilt.core.timing import classify_steps, is_finite, SampleTimer, Step
 
 TWO_PI = 2.0 * math.pi
 
@@ -119,7 +119,8 @@ def _usable_accel_mask(t: np.ndarray, accel: np.ndarray, p: EstimatorParams) -> 
 
 
 class GyroIntegrator(_TiltEstimator):
-    """Integrate the bias-compensated x rate, Euler backward (lab eq. 2.2).
+    """
+    Integrate the bias-compensated x rate, Euler backward (lab eq. 2.2).
 
     θ(k) = θ(k−1) + Ts·(ω(k) − b), θ(0) = 0: a relative angle that drifts with any
     residual bias. The first sample's rate is never used. The angle is not wrapped.
@@ -160,7 +161,8 @@ class GyroIntegrator(_TiltEstimator):
 
 
 class AccelTilt(_TiltEstimator):
-    """Tilt from the direction of the specific force, θa = atan2(a_y − b_y, a_z − b_z).
+    """
+    Tilt from the direction of the specific force, θa = atan2(a_y − b_y, a_z − b_z).
 
     No drift, but noisy and wrong while the robot accelerates (lab Tasks 6, 8, 11).
     """
@@ -188,7 +190,8 @@ class AccelTilt(_TiltEstimator):
 
 
 class ComplementaryFilter(_TiltEstimator):
-    """Fuse gyro and accelerometer tilt, lab eq. 3.2.
+    """
+    Fuse gyro and accelerometer tilt, lab eq. 3.2.
 
     θc(k) = (1−α)·θa(k) + α·(θc(k−1) + Ts·(ω(k) − b)), seeded with θa on the first sample
     (and again after a stamp gap). θa is unwrapped across ±pi before filtering, so a robot
@@ -234,7 +237,8 @@ class ComplementaryFilter(_TiltEstimator):
     @classmethod
     def batch(cls, t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
               params: EstimatorParams | None = None) -> np.ndarray:
-        """Return θc (rad) for every sample, NaN where skipped; see :meth:`update`.
+        """
+        Return θc (rad) for every sample, NaN where skipped; see :meth:`update`.
 
         Between restarts eq. 3.2 is the first-order recursion y(k) = α·y(k−1) + u(k), run
         with ``scipy.signal.lfilter``.

@@ -1,4 +1,5 @@
-"""How the IMU is mounted: sensor axes to MinSeg body axes (the lab's Task 9).
+"""
+How the IMU is mounted: sensor axes to MinSeg body axes (the lab's Task 9).
 
 A remap is written as three signed sensor axes, one per body axis x, y, z: ``'x y z'`` is
 the board as in the lab's Figure 3.2; ``'-y x z'`` means body x = −sensor y,

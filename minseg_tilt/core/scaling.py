@@ -1,4 +1,5 @@
-"""MPU-6050 raw counts to SI units (REP 103: rad/s, m/s²).
+"""
+MPU-6050 raw counts to SI units (REP 103: rad/s, m/s²).
 
 The MPU-6050 maps its full scale to 32768 counts (lab Preparation 7): ±250 °/s
 gives 131.072 counts per °/s, ±4 g gives 8192 counts per g.

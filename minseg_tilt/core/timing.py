@@ -1,4 +1,5 @@
-"""The time step of each sample: the lab's fixed Ts, or the spacing of the stamps.
+"""
+The time step of each sample: the lab's fixed Ts, or the spacing of the stamps.
 
 With ``sample_time > 0`` every sample is ``sample_time`` after the previous one and the
 stamps are not looked at (the lab's discrete-time filters, Ts = 0.04 s). With
