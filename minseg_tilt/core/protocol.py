@@ -184,6 +184,11 @@ class StreamParser:
         self._discarded = 0  # bytes of that run dropped so far
         self._last_seq: int | None = None
 
+    @property
+    def buffered(self) -> int:
+        """Return how many bytes wait for the rest of their frame or line."""
+        return len(self._buf)
+
     def reset(self) -> None:
         """Forget buffered bytes and the sequence (as after reopening the port); keep counters."""
         self._buf.clear()
