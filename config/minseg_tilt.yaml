@@ -18,13 +18,11 @@ complementary_estimator:
     # Lab Task 10: alpha = 0.9 (time constant 0.36 s at the lab's 25 Hz).
     alpha: 0.9
 
+# port, baud, protocol and nominal_rate are left to the command line (-p port:=...): a
+# node-specific entry here would take precedence over it.
 driver:
   ros__parameters:
-    port: /dev/ttyACM0
-    baud: 115200
-    protocol: auto
     gyro_full_scale_dps: 250
     accel_full_scale_g: 4
     frame_id: imu_link
     axis_remap: x y z
-    nominal_rate: 25.0

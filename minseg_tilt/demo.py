@@ -101,7 +101,7 @@ def plot(series: dict[str, Series], path: pathlib.Path) -> None:
     for name in ESTIMATES:
         top.plot(series[name].t, np.degrees(series[name].value), lw=1, label=name)
     top.set_ylabel('tilt [deg]')
-    top.legend(loc='lower left', ncol=4)
+    top.legend(loc='upper right', ncol=4)
     top.grid(alpha=0.3)
     if has_truth:
         bottom = axes[1, 0]
@@ -117,28 +117,40 @@ def plot(series: dict[str, Series], path: pathlib.Path) -> None:
     figure.savefig(path, dpi=110)
 
 
-def start_processes(args, link: str, logs: pathlib.Path) -> list[subprocess.Popen]:
-    """Start the sim (unless a real port is given), the driver and the three estimators."""
+def start_processes(args, link: str, logs: pathlib.Path, scope: Scope,
+                    executor) -> list[subprocess.Popen]:
+    """Start the estimators and the driver, then (once they are up) the sim, if it is used.
+
+    Return the processes in the order they should be stopped: estimators, driver, sim.
+    """
     logs.mkdir(parents=True, exist_ok=True)
     params = ['--params-file', str(CONFIG)]
-    commands = []
-    if args.port is None:
-        commands.append(('sim', ['-p', f'link:={link}', '-p', f'rate:={args.rate}',
-                                 '-p', 'loop:=false', '-p', f'protocol:={args.protocol}']))
+    commands = [(f'{name}_estimator', params) for name in ESTIMATES]
     commands.append(('driver', [*params, '-p', f'port:={args.port or link}',
-                                '-p', f'nominal_rate:={args.rate}']))
-    commands += [(f'{name}_estimator', params) for name in ESTIMATES]
-    processes = []
-    for name, ros_args in commands:
-        log = open(logs / f'{name}.log', 'w')
-        processes.append(subprocess.Popen(
-            [sys.executable, '-m', f'minseg_tilt.{name}', '--ros-args', *ros_args],
-            stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
+                                '-p', f'nominal_rate:={args.rate}',
+                                '-p', 'reconnect_period:=0.2']))
+    processes = [spawn(name, ros_args, logs) for name, ros_args in commands]
+    if args.port is None:
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not all(
+                scope.count_publishers(f'tilt/{name}') for name in ESTIMATES):
+            executor.spin_once(timeout_sec=0.1)
+        processes.append(spawn('sim', ['-p', f'link:={link}', '-p', f'rate:={args.rate}',
+                                       '-p', 'loop:=false', '-p', f'protocol:={args.protocol}'],
+                               logs))
     return processes
 
 
+def spawn(name: str, ros_args: list[str], logs: pathlib.Path) -> subprocess.Popen:
+    """Start ``python -m minseg_tilt.<name> --ros-args ...`` with its output in a log file."""
+    with open(logs / f'{name}.log', 'w') as log:
+        return subprocess.Popen(
+            [sys.executable, '-m', f'minseg_tilt.{name}', '--ros-args', *ros_args],
+            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
 def stop_processes(processes: list[subprocess.Popen]) -> None:
-    """Stop the pipeline like Ctrl-C would, and wait for every process to exit."""
+    """Stop the pipeline like Ctrl-C would, in order, and wait for every process."""
     for process in processes:
         if process.poll() is None:
             process.send_signal(signal.SIGINT)
@@ -178,7 +190,8 @@ def main(args: list[str] | None = None) -> None:
     executor.add_node(scope)
     workdir = tempfile.mkdtemp(prefix='minseg_demo_')
     link = os.path.join(workdir, 'minseg')
-    processes = start_processes(options, link, options.out / 'logs')
+    processes = start_processes(options, link, options.out / 'logs', scope, executor)
+    start = scope.start = time.monotonic()  # the session starts with the sim's stream
     print(f'demo: {"real board on " + options.port if options.port else "simulated MinSeg"}; '
           f'node logs in {options.out / "logs"}; Ctrl-C to stop', flush=True)
     duration = options.duration

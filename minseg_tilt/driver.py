@@ -173,7 +173,8 @@ class DriverNode(Node):
 
     def _lost(self, port, message: str) -> None:
         self.last_error = message
-        self.get_logger().warn(message)
+        if not self._stop.is_set() and self.context.ok():
+            self.get_logger().warn(message)
         self._close(port)
 
     def _close(self, port) -> None:
