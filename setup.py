@@ -29,6 +29,7 @@ setup(
             'complementary_estimator = minseg_tilt.complementary_estimator:main',
             'demo = minseg_tilt.demo:main',
             'sim = minseg_tilt.sim:main',
+            'calibrate = minseg_tilt.calibrate:main',
         ],
     },
 )
