@@ -30,6 +30,7 @@ setup(
             'demo = minseg_tilt.demo:main',
             'sim = minseg_tilt.sim:main',
             'calibrate = minseg_tilt.calibrate:main',
+            'pipeline = minseg_tilt.pipeline:main',
         ],
     },
 )

@@ -1,13 +1,18 @@
 """Node ``driver``: the MinSeg's serial stream to ``imu/data_raw`` (sensor_msgs/Imu, REP 145)."""
 
+import dataclasses
 import math
 import threading
+import time
 
 from minseg_tilt.core.device_clock import DeviceClock
 from minseg_tilt.core.mounting import AxisRemap
 from minseg_tilt.core.protocol import RawSample, StreamParser
 from minseg_tilt.core.scaling import (accel_counts_per_m_s2, ACCEL_FULL_SCALES_G,
                                       gyro_counts_per_rad_s, GYRO_FULL_SCALES_DPS)
+from minseg_tilt.diagnostics import (CRC_FAILURE_FRACTION, DiagnosticsPublisher, ERROR,
+                                     Finding, make_status, NO_FRAME_TIMEOUT, OK,
+                                     RATE_TOLERANCE, WARN)
 from minseg_tilt.parameters import check, declare_all, Spec
 from minseg_tilt.spin import main_for
 from rcl_interfaces.msg import SetParametersResult
@@ -38,6 +43,8 @@ SPECS = (
          'formats without a device clock', 'Hz', (1.0, 10000.0), read_only=True),
     Spec('reconnect_period', 1.0, 'Wait between attempts to open a missing port', 's',
          (0.01, 60.0)),
+    Spec('no_frame_timeout', NO_FRAME_TIMEOUT, 'Bytes without a valid frame (or no bytes at '
+         'all) for this long raise a WARN on /diagnostics', 's', (0.1, 60.0)),
 )
 REOPEN_ON = {'port', 'baud', 'protocol'}
 
@@ -78,8 +85,10 @@ class DriverNode(Node):
 
     The executor stays free for parameter and other services. A port that cannot be opened
     or that vanishes gives one log line and is retried every ``reconnect_period`` s.
-    ``port``, ``baud`` and ``protocol`` reopen the port when changed; the others apply from
-    the next sample.
+    Every parameter but ``nominal_rate`` (read-only: the device clock is built on it)
+    changes live. ``port``, ``baud`` and ``protocol`` reopen the port when their value
+    changes; the others apply from the next sample. A report on ``/diagnostics`` every
+    second gives the link's health (see :meth:`diagnose`).
     """
 
     def __init__(self, **kwargs) -> None:
@@ -91,6 +100,12 @@ class DriverNode(Node):
         self.clock = DeviceClock(values['nominal_rate'])
         self.connected = False
         self.last_error = ''
+        self.bytes_read = 0
+        self._opened = {name: values[name] for name in REOPEN_ON}
+        self._opened_at = time.monotonic()
+        self._bytes_at = self._opened_at  # monotonic s of the last bytes read
+        self._junk_since: float | None = None  # first bytes read since the last valid frame
+        self._last_report = (self._opened_at, dataclasses.asdict(self.parser.counters), 0)
         self._reopen = threading.Event()
         self._stop = threading.Event()
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -99,6 +114,7 @@ class DriverNode(Node):
         self._reader = threading.Thread(target=self._read_forever, name='minseg_serial',
                                         daemon=True)
         self._reader.start()
+        self.diagnostics = DiagnosticsPublisher(self, self.diagnose)
 
     def _values(self, parameters=()) -> dict:
         values = {spec.name: self.get_parameter(spec.name).value for spec in SPECS}
@@ -117,7 +133,7 @@ class DriverNode(Node):
     def _apply_parameters(self, parameters) -> None:
         values = self._values()
         self._conversion = Conversion(values)
-        if any(p.name in REOPEN_ON for p in parameters):
+        if any(values[name] != self._opened[name] for name in REOPEN_ON):
             self._reopen.set()
 
     def _read_forever(self) -> None:
@@ -145,7 +161,7 @@ class DriverNode(Node):
                 port = None
                 continue
             if data:
-                self._publish(self.parser.feed(data))
+                self._received(data)
         if port is not None:
             self._close(port)
 
@@ -160,6 +176,9 @@ class DriverNode(Node):
         except (serial.SerialException, OSError, ValueError) as error:
             self.last_error = f'cannot open {values["port"]}: {error}'
             return None, self.last_error
+        self._opened = {name: values[name] for name in REOPEN_ON}
+        self._opened_at = self._bytes_at = time.monotonic()
+        self._junk_since = None
         if values['protocol'] != self.protocol:
             self.protocol = values['protocol']
             self.parser = StreamParser(self.protocol)
@@ -184,6 +203,17 @@ class DriverNode(Node):
         except (serial.SerialException, OSError):
             pass
 
+    def _received(self, data: bytes) -> None:
+        now = time.monotonic()
+        self.bytes_read += len(data)
+        self._bytes_at = now
+        samples = self.parser.feed(data)
+        if samples:
+            self._junk_since = None
+        elif self._junk_since is None:
+            self._junk_since = now
+        self._publish(samples)
+
     def _publish(self, samples: list[RawSample]) -> None:
         for text in self.parser.pop_messages():
             self.get_logger().info(f'board says: {text}')
@@ -194,6 +224,63 @@ class DriverNode(Node):
         for sample in samples:
             stamp = self.clock.stamp(arrival, sample.t_us)
             self._publisher.publish(conversion.message(sample, stamp))
+
+    def diagnose(self):
+        """
+        Return the DiagnosticStatus of the serial link since the last report.
+
+        ERROR: the port is not open. WARN: bytes but no valid frame for ``no_frame_timeout``
+        s (wrong baud rate or protocol), no bytes at all for as long, samples lost, CRC
+        failures above CRC_FAILURE_FRACTION of the frames, a measured rate more than
+        RATE_TOLERANCE off ``nominal_rate``, saturated gyro samples or a board reset in the
+        last period. OK otherwise.
+        """
+        now = time.monotonic()
+        counters = dataclasses.asdict(self.parser.counters)
+        resets = self.clock.resets
+        then, before, resets_before = self._last_report
+        self._last_report = (now, counters, resets)
+        new = {key: counters[key] - before[key] for key in counters}
+        elapsed = max(now - then, 1e-9)
+        rate = new['frames'] / elapsed
+        values = self._values()
+        nominal = values['nominal_rate']
+        findings = list(self._link_findings(now, values['no_frame_timeout']))
+        if self.connected and new['frames']:
+            findings += self._stream_findings(new, rate, nominal, resets - resets_before)
+        report = {
+            'port': values['port'], 'baud': values['baud'], 'connected': self.connected,
+            'protocol': values['protocol'], 'detected': self.parser.detected or 'none',
+            'rate': rate, 'nominal_rate': nominal, 'bytes_read': self.bytes_read,
+            **counters, 'device_resets': resets, 'last_error': self.last_error or 'none'}
+        return make_status(f'{self.get_name()}: MinSeg serial link', values['port'], findings,
+                           f'streaming at {rate:.1f} Hz', report)
+
+    def _link_findings(self, now: float, timeout: float):
+        if not self.connected:
+            yield Finding(ERROR, f'not connected: {self.last_error or "port not open yet"}')
+            return
+        junk_since = self._junk_since
+        if junk_since is not None and now - junk_since >= timeout:
+            yield Finding(WARN, f'bytes arrive but no valid frame for {now - junk_since:.1f} s: '
+                          'wrong baud rate or protocol?')
+        elif now - self._bytes_at >= timeout:
+            yield Finding(WARN, f'port open but no bytes for {now - self._bytes_at:.1f} s: '
+                          'is the board streaming?')
+
+    def _stream_findings(self, new: dict, rate: float, nominal: float, resets: int):
+        if new['samples_lost']:
+            yield Finding(WARN, f'{new["samples_lost"]} samples lost (sequence gaps)')
+        if new['crc_failures'] > CRC_FAILURE_FRACTION * new['frames']:
+            yield Finding(WARN, f'{new["crc_failures"]} CRC failures in {new["frames"]} frames')
+        if abs(rate - nominal) > RATE_TOLERANCE * nominal:
+            yield Finding(WARN, f'sample rate {rate:.1f} Hz, nominal_rate is {nominal:g} Hz')
+        if new['saturated']:
+            yield Finding(WARN, f'{new["saturated"]} gyro samples saturated: raise '
+                          'gyro_full_scale_dps')
+        if resets:
+            yield Finding(WARN, f'board reset {resets} time(s): device clock re-anchored')
+        yield Finding(OK, 'streaming')
 
     def destroy_node(self) -> None:
         """Stop the reader thread and release the port, then destroy the node."""

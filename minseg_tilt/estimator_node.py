@@ -1,8 +1,10 @@
 """Shared plumbing of the estimator nodes: imu/data_raw in, one tilt angle out."""
 
 import dataclasses
+import time
 
 from minseg_tilt.core.estimators import EstimatorParams, PARAMETER_RANGES
+from minseg_tilt.diagnostics import DiagnosticsPublisher, Finding, make_status, OK, WARN
 from minseg_tilt.parameters import check, declare_all, Spec
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -12,6 +14,8 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 TILT_QOS = QoSProfile(depth=10)
+SKIP_WORDS = {'nonfinite': 'non-finite', 'zero_accel': 'zero acceleration',
+              'nonpositive_dt': 'dt <= 0', 'gap': 'after a gap'}
 
 BIAS_AND_TIMING_SPECS = (
     Spec('gyro_bias', 0.0, 'Gyro x bias subtracted from the rate (lab Preparation 8)',
@@ -39,7 +43,8 @@ class EstimatorNode(Node):
     Run one core estimator on every ``imu/data_raw`` sample and publish its tilt (rad).
 
     Parameters change live: a new value applies from the next sample, without a reset.
-    ``~/reset`` (std_srvs/Trigger) restarts the estimate.
+    ``~/reset`` (std_srvs/Trigger) restarts the estimate. A report on ``/diagnostics`` every
+    second gives the input rate and the samples skipped, by reason (see :meth:`diagnose`).
     """
 
     def __init__(self, node_name: str, estimator_class, topic: str,
@@ -48,11 +53,15 @@ class EstimatorNode(Node):
         self._specs = tuple(specs)
         values = declare_all(self, self._specs)
         self.estimator = estimator_class(self._params(values))
+        self.received = 0
+        self.published = 0
+        self._last_report = (time.monotonic(), 0, dataclasses.asdict(self.estimator.skipped))
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._publisher = self.create_publisher(Float64, topic, TILT_QOS)
         self.create_subscription(Imu, 'imu/data_raw', self._on_imu, qos_profile_sensor_data)
         self.create_service(Trigger, '~/reset', self._on_reset)
+        self.diagnostics = DiagnosticsPublisher(self, self.diagnose)
 
     def _params(self, values: dict) -> EstimatorParams:
         fields = {f.name for f in dataclasses.fields(EstimatorParams)}
@@ -76,9 +85,11 @@ class EstimatorNode(Node):
         self.estimator.params = self._params(self._current_values())
 
     def _on_imu(self, msg: Imu) -> None:
+        self.received += 1
         w, a = msg.angular_velocity, msg.linear_acceleration
         angle = self.estimator.update(seconds(msg.header.stamp), (w.x, w.y, w.z), (a.x, a.y, a.z))
         if angle is not None:
+            self.published += 1
             self._publisher.publish(Float64(data=angle))
 
     def _on_reset(self, request, response):
@@ -86,3 +97,28 @@ class EstimatorNode(Node):
         response.success = True
         response.message = 'estimate restarted'
         return response
+
+    def diagnose(self):
+        """
+        Return the DiagnosticStatus of this estimator since the last report.
+
+        WARN when no ``imu/data_raw`` sample arrived in the last period, or when samples
+        were skipped (non-finite input, zero acceleration, dt <= 0, a gap); OK otherwise.
+        """
+        now = time.monotonic()
+        skipped = dataclasses.asdict(self.estimator.skipped)
+        then, received_before, skipped_before = self._last_report
+        self._last_report = (now, self.received, skipped)
+        rate = (self.received - received_before) / max(now - then, 1e-9)
+        new = {reason: skipped[reason] - skipped_before[reason] for reason in skipped}
+        findings = [Finding(OK, 'estimating')]
+        if self.received == received_before:
+            findings.append(Finding(WARN, 'no imu/data_raw samples in the last period'))
+        if any(new.values()):
+            reasons = ', '.join(f'{n} {SKIP_WORDS[reason]}' for reason, n in new.items() if n)
+            findings.append(Finding(WARN, f'skipped {reasons}'))
+        report = {'input_rate': rate, 'received': self.received, 'published': self.published,
+                  'skipped': sum(skipped.values()),
+                  **{f'skipped_{reason}': n for reason, n in skipped.items()}}
+        return make_status(f'{self.get_name()}: tilt estimator', '', findings,
+                           f'estimating at {rate:.1f} Hz', report)
