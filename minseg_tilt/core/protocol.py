@@ -29,7 +29,7 @@ _CRC_END = FRAME_SIZE - 2
 _SYNC_FIRST = SYNC[0]
 _VERSION_BYTE = 2
 _SATURATION = (INT16_MIN, INT16_MAX)
-_TEXT_INT = re.compile(rb'[ \t]*[+-]?[0-9]{1,10}[ \t]*')
+_TEXT_INT = re.compile(rb'[ \t]*[+-]?[0-9]+[ \t]*')
 _I2CDEVLIB_PREFIX = b'a/g:'
 
 
@@ -213,6 +213,8 @@ class StreamParser:
         binary = self._binary
         while pos < end:
             if binary and buf[pos] == _SYNC_FIRST and buf.startswith(SYNC, pos):
+                if self._discarding:
+                    self._end_run_at_sync(0)
                 if end - pos <= _VERSION_BYTE:
                     break
                 if buf[pos + _VERSION_BYTE] != VERSION:
@@ -277,9 +279,7 @@ class StreamParser:
         if self._binary:
             sync = buf.find(SYNC, pos, newline if newline >= 0 else min(end, limit + 1))
         if sync >= 0:
-            self.counters.skipped_bytes += self._discarded + sync - pos
-            self._discarding = False
-            self._discarded = 0
+            self._end_run_at_sync(sync - pos)
             return sync, False
         if newline >= 0:
             if self._discarding:
@@ -297,6 +297,12 @@ class StreamParser:
             self._discarded += stop - pos
             return stop, limit == end
         return pos, True
+
+    def _end_run_at_sync(self, length: int) -> None:
+        """Count a text run that a sync ends, length bytes after any already discarded."""
+        self.counters.skipped_bytes += self._discarded + length
+        self._discarding = False
+        self._discarded = 0
 
     def _line(self, line: bytes, samples: list) -> None:
         line = line.strip(b' \t\r')
