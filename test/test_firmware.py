@@ -1,20 +1,37 @@
-"""The MinSeg firmware: its frame encoder against the Python parser, and its AVR build.
+"""
+The MinSeg firmware: its frame encoder against the Python parser, its AVR build, its binary.
 
 The host-side check (firmware/host_check/minseg_frame_check.c) compiles the very headers the
 sketch includes with the machine's C compiler. The AVR build goes through firmware/build.sh,
 which installs Debian's Arduino toolchain when it is missing; where that cannot be done the
-build tests are skipped with the reason, never passed.
+build tests are skipped with the reason, never passed. The built binary then runs under
+simavr with an emulated MPU-6050, first read straight from its pseudo-terminal, then by the
+driver node.
 """
 
+import dataclasses
+import os
 import pathlib
 import random
 import re
+import select
 import shutil
 import struct
 import subprocess
+import time
+import tty
 
-from minseg_tilt.core.protocol import crc16_ccitt_false, encode_frame, RawSample, StreamParser
+from minseg_tilt.core.protocol import (
+    crc16_ccitt_false, encode_frame, RawSample, StreamCounters, StreamParser)
+from minseg_tilt.core.scaling import accel_counts_per_m_s2, gyro_counts_per_rad_s
+from minseg_tilt.core.simulation import lab_session, simulate
+from minseg_tilt.driver import DriverNode
+import numpy as np
 import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_harness import wait_for
+from sensor_msgs.msg import Imu
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FIRMWARE = ROOT / 'firmware'
@@ -250,3 +267,219 @@ def test_firmware_refuses_a_rate_its_baud_cannot_carry(tmp_path):
     assert result.returncode == 1
     assert 'BAUD cannot carry RATE_HZ' in result.stderr
     assert not (tmp_path / 'uno' / 'minseg_imu_stream.ino.hex').exists()
+
+
+# The firmware binary itself under simavr (firmware/simavr/minseg_simavr.c): an emulated
+# MPU-6050 on its I2C bus plays back the simulated MinSeg at 1 kHz, its UART0 goes to a
+# pseudo-terminal. Slice of the lab session with the fast rotation, where the gyro saturates.
+MOTION_START_S = 32.8
+MOTION_DURATION_S = 2.5
+SIMAVR_TIMEOUT_S = 120.0
+
+
+@dataclasses.dataclass
+class SimavrRun:
+    """What came out of the pseudo-terminal, and the emulated sensor's final state."""
+
+    samples: list[RawSample]
+    messages: list[str]
+    counters: StreamCounters | None
+    sensor: dict[str, str]
+
+
+@pytest.fixture(scope='module')
+def emulator(tmp_path_factory) -> pathlib.Path:
+    """Build minseg_simavr, installing libsimavr-dev when it is missing."""
+    out = tmp_path_factory.mktemp('simavr')
+    result = _build(out, 'simavr')
+    assert result.returncode == 0, result.stderr
+    return out / 'minseg_simavr'
+
+
+@pytest.fixture(scope='module')
+def motion(tmp_path_factory) -> tuple[pathlib.Path, np.ndarray]:
+    """Write the simulated sensor output as int16 records "ax ay az temp gx gy gz" at 1 kHz."""
+    recording = simulate(lab_session(), 1000.0)
+    first = int(MOTION_START_S * 1000)
+    counts = recording.counts[first:first + int(MOTION_DURATION_S * 1000)]
+    temp = np.full((len(counts), 1), recording.model.temperature_raw)
+    table = np.hstack((counts[:, :3], temp, counts[:, 3:])).astype('<i2')
+    path = tmp_path_factory.mktemp('motion') / 'motion.i16'
+    table.tofile(path)
+    return path, table.astype(int)
+
+
+def _run_simavr(emulator: pathlib.Path, elf: pathlib.Path, mcu: str, duration_s: float,
+                *args: str, on_pty=None) -> SimavrRun:
+    """Run the firmware for duration_s simulated seconds and decode what it sent."""
+    process = subprocess.Popen(
+        [str(emulator), '--elf', str(elf), '--mcu', mcu, '--duration', str(duration_s), *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        pty = next((line.split()[1] for line in process.stdout if line.startswith('pty ')), None)
+        assert pty is not None, process.stderr.read()
+        if on_pty is not None:
+            on_pty(pty)
+            process.wait(timeout=SIMAVR_TIMEOUT_S)
+            return SimavrRun([], [], None, _sensor_state(process.stdout.read()))
+        parser, samples = StreamParser('auto'), []
+        fd = os.open(pty, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(fd)
+            deadline = time.monotonic() + SIMAVR_TIMEOUT_S
+            while process.poll() is None and time.monotonic() < deadline:
+                if select.select([fd], [], [], 0.05)[0]:
+                    samples += parser.feed(_read_available(fd))
+            samples += parser.feed(_read_available(fd))
+        finally:
+            os.close(fd)
+        process.wait(timeout=10)
+        return SimavrRun(samples, parser.pop_messages(), parser.counters,
+                         _sensor_state(process.stdout.read()))
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def _read_available(fd: int) -> bytes:
+    try:
+        return os.read(fd, 1 << 16)
+    except (BlockingIOError, OSError):
+        return b''
+
+
+def _sensor_state(output: str) -> dict[str, str]:
+    line = next(line for line in output.splitlines() if line.startswith('mpu6050 '))
+    return dict(field.split('=', 1) for field in line.split()[1:])
+
+
+def _slot_spread_us(samples: list[RawSample], period_us: int) -> int:
+    """Return how far the reads stray from their slots: t_us - seq * period, max - min."""
+    offsets = [s.t_us - s.seq * period_us for s in samples]
+    return max(offsets) - min(offsets)
+
+
+def _matches_motion(sample: RawSample, table: np.ndarray) -> bool:
+    """Check a frame holds the record of its read time (the read starts within 0.2 ms)."""
+    row = [*sample.accel, sample.temp, *sample.gyro]
+    return any(list(table[k]) == row for k in {sample.t_us // 1000, (sample.t_us + 200) // 1000})
+
+
+def test_simavr_firmware_streams_the_emulated_motion_exactly(emulator, default_build, motion):
+    _, out = default_build
+    path, table = motion
+    run = _run_simavr(emulator, out / 'mega' / 'minseg_imu_stream.ino.elf', 'atmega2560',
+                      2.0, '--samples', str(path))
+    assert run.sensor == {**run.sensor, 'PWR_MGMT_1': '0x01', 'SMPLRT_DIV': '0x00',
+                          'CONFIG': '0x03', 'GYRO_CONFIG': '0x00', 'ACCEL_CONFIG': '0x08'}
+    assert run.messages[0] == 'minseg_imu_stream: binary frame v1, 100 Hz, 250000 baud'
+    assert run.messages[1].startswith('MPU-6050 ready: +-250 deg/s, +-4 g, DLPF_CFG 3 ')
+    first_s = run.samples[0].t_us / 1e6
+    assert abs(len(run.samples) - (2.0 - first_s) * 100) <= 2
+    assert [s.seq for s in run.samples] == list(range(len(run.samples)))
+    assert run.counters.crc_failures == 0 and run.counters.seq_gaps == 0
+    assert _slot_spread_us(run.samples, 10_000) <= 20
+    assert all(_matches_motion(s, table) for s in run.samples)
+    assert any(s.saturated for s in run.samples)
+
+
+def test_simavr_firmware_keeps_every_slot_at_1_khz(emulator, motion, tmp_path):
+    # simavr's UART spends 11 bits per byte, so 1 kHz needs more than 250000 baud there
+    result = _build(tmp_path, '--rate', '1000', '--baud', '500000', 'uno')
+    assert result.returncode == 0, result.stderr
+    path, table = motion
+    run = _run_simavr(emulator, tmp_path / 'uno' / 'minseg_imu_stream.ino.elf', 'atmega328p',
+                      1.0, '--samples', str(path))
+    assert run.sensor['CONFIG'] == '0x01'
+    assert run.messages[0] == 'minseg_imu_stream: binary frame v1, 1000 Hz, 500000 baud'
+    assert abs(len(run.samples) - (1.0 - run.samples[0].t_us / 1e6) * 1000) <= 3
+    assert run.counters.crc_failures == 0 and run.counters.seq_gaps == 0
+    assert _slot_spread_us(run.samples, 1000) <= 100
+    assert all(_matches_motion(s, table) for s in run.samples)
+
+
+def test_simavr_refused_read_costs_its_slot_and_seq_shows_it(emulator, default_build, motion):
+    _, out = default_build
+    path, table = motion
+    run = _run_simavr(emulator, out / 'mega' / 'minseg_imu_stream.ino.elf', 'atmega2560',
+                      1.5, '--samples', str(path), '--fail-every', '7')
+    failed = int(run.sensor['failed'])
+    assert failed >= 15
+    assert run.counters.seq_gaps == failed
+    assert run.counters.samples_lost == failed
+    steps = {b.seq - a.seq for a, b in zip(run.samples, run.samples[1:])}
+    assert steps == {1, 2}
+    assert _slot_spread_us(run.samples, 10_000) <= 20
+    assert not any('stopped answering' in m for m in run.messages)
+    assert all(_matches_motion(s, table) for s in run.samples)
+
+
+def test_simavr_three_failed_reads_in_a_row_restart_the_sensor(emulator, default_build):
+    _, out = default_build
+    run = _run_simavr(emulator, out / 'mega' / 'minseg_imu_stream.ino.elf', 'atmega2560',
+                      1.5, '--fail-every', '1')
+    assert run.samples == []
+    assert int(run.sensor['failed']) >= 3
+    ready = [k for k, m in enumerate(run.messages) if m.startswith('MPU-6050 ready')]
+    lost = [k for k, m in enumerate(run.messages)
+            if m == 'MPU-6050 stopped answering; re-initialising']
+    assert len(ready) >= 2 and lost and ready[0] < lost[0] < ready[1]
+
+
+def test_simavr_missing_sensor_is_reported_and_nothing_is_streamed(emulator, default_build):
+    _, out = default_build
+    run = _run_simavr(emulator, out / 'uno' / 'minseg_imu_stream.ino.elf', 'atmega328p', 2.5,
+                      '--no-sensor')
+    assert run.samples == [] and run.counters.frames == 0
+    missing = 'MPU-6050 not answering at I2C address 0x68; retrying in 1 s'
+    assert run.messages.count(missing) >= 2
+
+
+def test_simavr_wrong_who_am_i_is_reported_and_never_configured(emulator, default_build):
+    _, out = default_build
+    run = _run_simavr(emulator, out / 'uno' / 'minseg_imu_stream.ino.elf', 'atmega328p', 1.5,
+                      '--who-am-i', '0x70')
+    assert run.samples == [] and run.counters.frames == 0
+    assert 'MPU-6050 WHO_AM_I is 0x70, expected 0x68 at I2C address 0x68; retrying in 1 s' \
+        in run.messages
+    assert run.sensor['PWR_MGMT_1'] == '0x40'  # still asleep: nothing was written
+
+
+def test_driver_reads_the_real_firmware_under_simavr_end_to_end(ros, emulator, default_build,
+                                                                motion):
+    _, out = default_build
+    path, table = motion
+    received = ros.collect(Imu, 'imu/data_raw',
+                           QoSProfile(depth=5000, reliability=ReliabilityPolicy.BEST_EFFORT))
+    drivers = []
+
+    def drive(pty: str) -> None:
+        drivers.append(ros.start(DriverNode, parameter_overrides=[
+            Parameter('port', value=pty), Parameter('baud', value=250000),
+            Parameter('protocol', value='binary'), Parameter('reconnect_period', value=0.1)]))
+        assert wait_for(lambda: len(received) >= 150, 30.0), f'{len(received)} messages'
+
+    run = _run_simavr(emulator, out / 'mega' / 'minseg_imu_stream.ino.elf', 'atmega2560',
+                      2.5, '--samples', str(path), '--realtime', on_pty=drive)
+    assert run.sensor['CONFIG'] == '0x03'
+    assert drivers[0].parser.counters.crc_failures == 0
+    rad_s_per_count = 1.0 / gyro_counts_per_rad_s(250)
+    m_s2_per_count = 1.0 / accel_counts_per_m_s2(4)
+    rows: dict[tuple, list[int]] = {}
+    for k, row in enumerate(table):
+        rows.setdefault((*row[:3], *row[4:]), []).append(k)
+    indices = []
+    for msg in received[:150]:
+        w, a = msg.angular_velocity, msg.linear_acceleration
+        counts = [a.x / m_s2_per_count, a.y / m_s2_per_count, a.z / m_s2_per_count,
+                  w.x / rad_s_per_count, w.y / rad_s_per_count, w.z / rad_s_per_count]
+        np.testing.assert_allclose(counts, np.rint(counts), atol=1e-6)
+        later = [k for k in rows.get(tuple(int(c) for c in np.rint(counts)), [])
+                 if not indices or k > indices[-1]]
+        assert later, 'a message holds no later record of the motion'
+        indices.append(later[0])
+    assert set(np.diff(indices)) <= {9, 10, 11}  # 100 Hz reads of the 1 kHz sensor
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                       for m in received[:150]])
+    assert np.median(np.abs(np.diff(stamps) - 0.010)) < 5e-4

@@ -36,6 +36,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/ioctl.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
@@ -324,6 +325,13 @@ static void bridge_open(pty_bridge_t *bridge, avr_t *avr)
     fflush(stdout);
 }
 
+/* Return how many bytes wait in the terminal for its reader. */
+static int bytes_unread(const pty_bridge_t *bridge)
+{
+    int queued = 0;
+    return ioctl(bridge->slave, TIOCINQ, &queued) == 0 ? queued : 0;
+}
+
 static double wall_seconds(void)
 {
     struct timespec now;
@@ -434,7 +442,8 @@ int main(int argc, char **argv)
             }
         }
     }
-    for (i = 0; i < 200 && bridge.length > bridge.written; ++i) {
+    /* hand over the rest and let the reader take it before the terminal goes away */
+    for (i = 0; i < 300 && (bridge.length > bridge.written || bytes_unread(&bridge) > 0); ++i) {
         bridge_flush(&bridge);
         sleep_seconds(0.01);
     }
