@@ -1,0 +1,222 @@
+"""Accuracy benchmark: every minseg_tilt estimator and the published peers on recorded data.
+
+Runs on every recording CSV of the shared data folder and on the simulated lab session,
+scores with the convention of shared/data/README.md (RMS of the wrapped tilt error, degrees)
+and prints one table: recordings by estimators, plus each estimator's median over the real
+recordings and its batch throughput. Writes accuracy.md, accuracy.json and the error plot
+of the worst recording into --out.
+
+Usage: ``./run bench accuracy [--out DIR] [--data DIR] [--sim-rate HZ]``.
+"""
+
+import argparse
+import json
+import math
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+import yaml
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from minseg_tilt.core.complementary import ComplementaryOptions  # noqa: E402
+from minseg_tilt.core.complementary import OptionComplementaryFilter  # noqa: E402
+from minseg_tilt.core.estimators import AccelTilt, ComplementaryFilter  # noqa: E402
+from minseg_tilt.core.estimators import EstimatorParams, GyroIntegrator  # noqa: E402
+from minseg_tilt.core.kalman import KalmanParams, TiltKalman  # noqa: E402
+from minseg_tilt.core.recordings import find_recordings, load_recording  # noqa: E402
+from minseg_tilt.core.recordings import Recording, score, wrapped_error  # noqa: E402
+from minseg_tilt.core.scaling import STANDARD_GRAVITY  # noqa: E402
+from minseg_tilt.core.simulation import lab_session, SensorModel  # noqa: E402
+from minseg_tilt.core.simulation import simulate, still_session  # noqa: E402
+from peers import PEERS  # noqa: E402
+
+CONFIG = HERE.parent / 'config' / 'minseg_tilt.yaml'
+SIM_PREFIX = 'sim/'
+
+
+def shipped_config() -> dict:
+    """Return the parameters config/minseg_tilt.yaml gives each estimator node."""
+    config = yaml.safe_load(CONFIG.read_text())
+    common = dict(config.get('/**', {}).get('ros__parameters', {}))
+
+    def node(name: str) -> dict:
+        return {**common, **config.get(name, {}).get('ros__parameters', {})}
+    return {name: node(name) for name in (
+        'gyro_estimator', 'accel_estimator', 'complementary_estimator', 'kalman_estimator')}
+
+
+def _fields(cls, values: dict) -> dict:
+    names = set(cls.__dataclass_fields__)
+    return {k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+            for k, v in values.items() if k in names}
+
+
+MINSEG_ONLY = ('gyro_bias', 'accel_bias_y', 'accel_bias_z', 'gyro_full_scale')
+
+
+def estimators(config: dict, foreign: bool) -> dict:
+    """Return name -> f(t, gyro, accel) for the minseg_tilt estimators with the shipped config.
+
+    On a foreign IMU the MinSeg's own calibration (biases) and its ±250 °/s clipping level
+    mean nothing: they are 0 there (0 full scale = no saturation check); the rest is as
+    shipped.
+    """
+    def params(cls, node: str, **extra):
+        values = dict(config[node])
+        if foreign:
+            values.update({k: 0.0 for k in MINSEG_ONLY})
+        values.update(extra)
+        return cls(**_fields(cls, values))
+
+    lab = {node: params(EstimatorParams, node) for node in
+           ('gyro_estimator', 'accel_estimator', 'complementary_estimator')}
+    kalman = params(KalmanParams, 'kalman_estimator')
+    options = params(ComplementaryOptions, 'complementary_estimator', time_constant=1.0,
+                     accel_gating=True, saturation=True)
+    return {
+        'gyro': lambda t, g, a: GyroIntegrator.batch(t, g, a, lab['gyro_estimator']),
+        'accel': lambda t, g, a: AccelTilt.batch(t, g, a, lab['accel_estimator']),
+        'complementary': lambda t, g, a: ComplementaryFilter.batch(
+            t, g, a, lab['complementary_estimator']),
+        'compl_options': lambda t, g, a: OptionComplementaryFilter.batch(t, g, a, options),
+        'kalman': lambda t, g, a: TiltKalman.batch(t, g, a, kalman),
+    }
+
+
+def sim_recordings(rate_hz: float) -> list[Recording]:
+    """Return the simulated lab session and a still, offset-free session as recordings."""
+    out = []
+    for name, session, model in (
+            ('lab_session', lab_session(), SensorModel()),
+            ('still_noise_only', still_session(60.0, -math.pi / 2),
+             SensorModel(accel_offset_counts=(0.0, 0.0, 0.0)))):
+        sim = simulate(session, rate_hz, model)
+        out.append(Recording(name=f'{SIM_PREFIX}{name}@{rate_hz:g}Hz', t=sim.t, gyro=sim.gyro,
+                             accel=sim.accel, truth=sim.truth))
+    return out
+
+
+def optimal_bound_deg(model: SensorModel, rate_hz: float) -> float:
+    """Return the steady-state Kalman tilt error (deg) for the simulator's own noise.
+
+    Still sensor, bias known (a constant bias is learned exactly in the limit): the angle is
+    a random walk driven by the gyro noise, θ(k) = θ(k−1) + Ts·ω(k), observed by θa with the
+    accelerometer noise over g, both per-sample standard deviations as the sim draws them.
+    """
+    dt = 1.0 / rate_hz
+    q = (model.gyro_noise_std(rate_hz, with_quantisation=True) * dt) ** 2
+    r = (model.accel_noise_std(rate_hz, with_quantisation=True) / STANDARD_GRAVITY) ** 2
+    prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r))
+    return math.degrees(math.sqrt(prior * r / (prior + r)))
+
+
+def run(recordings: list[Recording], config: dict) -> tuple[dict, dict, dict]:
+    """Return scores[rec][est], seconds[est], samples[est] and keep estimates for plots."""
+    scores, seconds, samples, estimates = {}, {}, {}, {}
+    for rec in recordings:
+        foreign = not rec.name.startswith(SIM_PREFIX)
+        table = {**estimators(config, foreign), **PEERS}
+        scores[rec.name], estimates[rec.name] = {}, {}
+        for name, f in table.items():
+            start = time.perf_counter()
+            angle = f(rec.t, rec.gyro, rec.accel)
+            elapsed = time.perf_counter() - start
+            seconds[name] = seconds.get(name, 0.0) + elapsed
+            samples[name] = samples.get(name, 0) + len(rec)
+            scores[rec.name][name] = score(rec, angle)
+            estimates[rec.name][name] = angle
+        print(f'  {rec.name}: done', file=sys.stderr, flush=True)
+    throughput = {name: samples[name] / seconds[name] for name in seconds}
+    return scores, throughput, estimates
+
+
+def markdown_table(scores: dict, throughput: dict, real: list[str]) -> str:
+    """Return the results as a markdown table (RMS deg; median over the real recordings)."""
+    names = list(throughput)
+    lines = ['| recording | ' + ' | '.join(names) + ' |',
+             '| --- |' + ' ---: |' * len(names)]
+    for rec, row in scores.items():
+        lines.append(f'| {rec} | ' + ' | '.join(f'{row[n]:.3f}' for n in names) + ' |')
+    medians = {n: float(np.median([scores[r][n] for r in real])) for n in names}
+    lines.append('| **median (real)** | ' + ' | '.join(f'**{medians[n]:.3f}**' for n in names)
+                 + ' |')
+    lines.append('| samples/s (batch) | ' + ' | '.join(_rate(throughput[n]) for n in names)
+                 + ' |')
+    return '\n'.join(lines) + '\n'
+
+
+def _rate(value: float) -> str:
+    return f'{value / 1e6:.2f} M' if value >= 1e5 else f'{value / 1e3:.1f} k'
+
+
+def plot_worst(rec: Recording, estimates: dict, path: Path) -> None:
+    """Plot every estimator's error over time on one recording."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    mask = rec.score_mask()
+    fig, ax = plt.subplots(figsize=(12, 5))
+    for name, angle in estimates.items():
+        error = np.degrees(wrapped_error(angle, rec.truth))
+        error[~mask] = np.nan
+        ax.plot(rec.t, error, lw=0.7, label=name)
+    ax.set_ylim(-10.0, 10.0)
+    ax.set_xlabel('t (s)')
+    ax.set_ylabel('tilt error (deg), scored samples')
+    ax.set_title(f'{rec.name}: error over time (clipped to ±10°)')
+    ax.grid(True)
+    ax.legend(ncol=5, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark, print the table and write the outputs."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--data', type=Path, default=HERE.parents[1] / 'shared' / 'data')
+    parser.add_argument('--out', type=Path, default=HERE.parent / 'out' / 'bench')
+    parser.add_argument('--sim-rate', type=float, default=100.0, help='Hz')
+    args = parser.parse_args(argv)
+    config = shipped_config()
+    real = [load_recording(path) for path in find_recordings(args.data)]
+    sims = sim_recordings(args.sim_rate)
+    scores, throughput, estimates = run(real + sims, config)
+    real_names = [rec.name for rec in real]
+    table = markdown_table(scores, throughput, real_names)
+    bound = optimal_bound_deg(SensorModel(), args.sim_rate)
+    still = next(name for name in scores if 'still_noise_only' in name)
+    lab = next(name for name in scores if 'lab_session' in name)
+    summary = (
+        f'Optimal linear filter bound for the simulator\'s noise at {args.sim_rate:g} Hz '
+        f'(steady-state Kalman, still sensor): {bound:.4f} deg; kalman on the still '
+        f'noise-only session: {scores[still]["kalman"]:.4f} deg '
+        f'({scores[still]["kalman"] / bound:.2f}x); on the lab session: '
+        f'{scores[lab]["kalman"]:.4f} deg.\n')
+    print(table)
+    print(summary)
+    peers = list(PEERS)
+    worst_margin = {rec: scores[rec]['kalman'] - min(scores[rec][p] for p in peers)
+                    for rec in real_names}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / 'accuracy.md').write_text(table + '\n' + summary)
+    (args.out / 'accuracy.json').write_text(json.dumps({
+        'rms_deg': scores, 'samples_per_s': throughput,
+        'median_real_deg': {n: float(np.median([scores[r][n] for r in real_names]))
+                            for n in throughput},
+        'optimal_bound_deg': bound, 'sim_rate_hz': args.sim_rate,
+        'kalman_minus_best_peer_deg': worst_margin}, indent=2))
+    worst = max(real_names, key=lambda name: scores[name]['kalman'])
+    rec = next(r for r in real if r.name == worst)
+    plot_worst(rec, estimates[worst], args.out / 'accuracy_worst.png')
+    print(f'wrote {args.out}/accuracy.md, accuracy.json, accuracy_worst.png ({worst})')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

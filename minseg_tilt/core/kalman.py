@@ -1,0 +1,316 @@
+"""Tilt Kalman filter: the up direction and the gyro bias as states, tuned by sensor physics.
+
+The filter tracks u, the earth's up direction in the sensor frame (what the accelerometer
+reads at rest, normalised), and b, the gyro bias (rad/s, three axes). The tilt about x is
+θ = atan2(u_y, u_z): the lab's atan2(a_y, a_z) convention, 0 flat, -pi/2 standing.
+
+Model, per sample of spacing dt (s):
+
+* propagation with all three gyro axes (gravity-vector propagation, exact for any rotation):
+  u⁻ = A·u + dt·(b × ū), with A = exp(-[ω·dt]×) the rotation of the raw rate ω (rad/s);
+* measurement: the accelerometer direction â = a/|a| = u + noise;
+* correction: u = u⁻ + g₁·e and b = b + g₂·(ū × e), e = â − u⁻.
+
+ū is a reference up direction from a first, bias-free stage (the same propagation with a
+scalar Kalman gain): it linearises the bias term, so both stages are linear recursions with
+coefficients that depend on the data only. That makes the batch an exact banded triangular
+solve (LAPACK dtbtrs) instead of a Python loop, and lets the per-sample filter give the same
+numbers. The bias component along ū does not change the tilt and is never corrected.
+
+Gains are the steady-state Kalman gains of the per-axis angle-and-bias model, evaluated per
+sample from the physical noise figures (continuous-time power spectral densities):
+
+* gyro angle random walk q_g = N_g² (rad²/s) from the gyro noise density N_g (rad/s/√Hz);
+* bias random walk q_b = K_b² (rad²/s³) from the bias random walk K_b (rad/s/√s);
+* accelerometer direction noise r = (N_a² + T_d·d²)/g² (rad²·s) from the accelerometer noise
+  density N_a (m/s²/√Hz), where d = | |a| − g | (m/s²) is the part of the specific force that
+  gravity cannot explain (Task 8: the robot accelerates), treated as a disturbance with
+  correlation time T_d (s);
+
+k₁ = √(q_g/r + 2√(q_b/r)), k₂ = √(q_b/r) (1/s and 1/s²), g₁ = 1 − exp(−k₁·dt), g₂ = k₂·dt.
+A sample with a gyro axis at its full scale (Task 7) carries an unknown rate: its angle
+noise grows by the full scale squared over the step and the bias is not corrected on it.
+"""
+
+from collections.abc import Sequence
+import dataclasses
+import math
+
+import numpy as np
+from scipy.linalg import lapack
+
+from minseg_tilt.core.estimators import _TiltEstimator
+from minseg_tilt.core.scaling import COUNTS_PER_FULL_SCALE, INT16_MAX, STANDARD_GRAVITY
+from minseg_tilt.core.timing import classify_steps, is_finite, Step
+
+# MPU-6050 datasheet (PS-MPU-6000A rev 3.4): rate noise spectral density 0.005 °/s/√Hz,
+# accelerometer power spectral density 400 µg/√Hz.
+MPU6050_GYRO_NOISE_DENSITY = math.radians(0.005)              # rad/s/√Hz
+MPU6050_ACCEL_NOISE_DENSITY = 400e-6 * STANDARD_GRAVITY      # m/s²/√Hz
+MPU6050_GYRO_FULL_SCALE = math.radians(250.0)                # rad/s, the lab's ±250 °/s
+# A reading within half a count of the int16 limit is a clipped one.
+SATURATION_FRACTION = (INT16_MAX - 0.5) / COUNTS_PER_FULL_SCALE
+
+# Valid range of each parameter (inclusive), shared by the core and the ROS descriptors.
+KALMAN_RANGES = {
+    'gyro_noise_density': (0.0, 1.0),          # rad/s/√Hz
+    'gyro_bias_walk': (0.0, 1.0),              # rad/s/√s
+    'accel_noise_density': (1e-9, 10.0),       # m/s²/√Hz
+    'accel_disturbance_time': (0.0, 100.0),    # s
+    'disturbance_window': (0.0, 100.0),        # s
+    'gyro_full_scale': (0.0, 100.0),           # rad/s; 0 = no saturation check
+    'gravity': (1.0, 100.0),                   # m/s²
+    'gyro_bias': (-35.0, 35.0),                # rad/s, initial x bias
+    'accel_bias_y': (-160.0, 160.0),           # m/s²
+    'accel_bias_z': (-160.0, 160.0),           # m/s²
+    'sample_time': (0.0, 10.0),                # s
+    'max_gap': (0.001, 3600.0),                # s
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class KalmanParams:
+    """Tuning of the tilt Kalman filter, in physical units; assign a new one to retune live."""
+
+    gyro_noise_density: float = MPU6050_GYRO_NOISE_DENSITY     # rad/s/√Hz, N_g
+    gyro_bias_walk: float = 2e-4                               # rad/s/√s, K_b
+    accel_noise_density: float = MPU6050_ACCEL_NOISE_DENSITY   # m/s²/√Hz, N_a
+    accel_disturbance_time: float = 0.1                        # s, T_d
+    disturbance_window: float = 1.0                            # s, T_w
+    gyro_full_scale: float = MPU6050_GYRO_FULL_SCALE           # rad/s; 0 = never saturated
+    gravity: float = STANDARD_GRAVITY                          # m/s², g
+    gyro_bias: float = 0.0        # rad/s, the x bias the filter starts from (lab Prep. 8)
+    accel_bias_y: float = 0.0     # m/s², subtracted from a_y (lab Task 11)
+    accel_bias_z: float = 0.0     # m/s², subtracted from a_z
+    sample_time: float = 0.0      # s; the lab's Ts, or 0 to take dt from the stamps
+    max_gap: float = 0.5          # s; a longer stamp gap is not integrated
+
+    def __post_init__(self) -> None:
+        for name, (low, high) in KALMAN_RANGES.items():
+            value = getattr(self, name)
+            if not (low <= value <= high):
+                raise ValueError(f'{name} must be in [{low}, {high}], got {value}')
+
+
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    """Per-sample coefficients derived from KalmanParams (arrays or floats)."""
+
+    reference: np.ndarray   # scalar Kalman gain of the bias-free reference stage
+    angle: np.ndarray       # g₁ = 1 − exp(−k₁·dt)
+    bias: np.ndarray        # g₂ = k₂·dt (1/s), 0 on a saturated sample
+
+
+def gains(dt, power, saturated, p: KalmanParams) -> Gains:
+    """Return the gains for steps dt (s), disturbance power s (m²/s⁴) and saturation flags."""
+    r = (p.accel_noise_density ** 2 + p.accel_disturbance_time * power) / p.gravity ** 2
+    q_g = p.gyro_noise_density ** 2 + saturated * (p.gyro_full_scale ** 2 * dt)  # rad²/s
+    q_b = p.gyro_bias_walk ** 2                                            # rad²/s³
+    # reference stage: exact discrete steady state of θ(k) = θ(k−1) + w, z = θ + v
+    dt = np.where(dt > 0.0, dt, 1.0)  # a seeding sample (dt = 0) uses no gain
+    q = q_g * dt
+    r_k = r / dt
+    prior = 0.5 * (q + np.sqrt(q * q + 4.0 * q * r_k))
+    k2 = np.sqrt(q_b / r)
+    k1 = np.sqrt(q_g / r + 2.0 * k2)
+    return Gains(reference=prior / (prior + r_k), angle=-np.expm1(-k1 * dt),
+                 bias=np.where(saturated, 0.0, k2 * dt))
+
+
+def rotations(phi: np.ndarray) -> np.ndarray:
+    """Return exp([φ]×) (N, 3, 3) for rotation vectors φ (N, 3) in rad (Rodrigues).
+
+    exp([φ]×) = I + s·[φ]× + c·[φ]×², [φ]×² = φφᵀ − |φ|²·I, s = sin|φ|/|φ|,
+    c = (1 − cos|φ|)/|φ|² (their series below 1e-4 rad).
+    """
+    theta2 = np.einsum('ij,ij->i', phi, phi)
+    small = theta2 < 1e-8
+    safe = np.where(small, 1.0, np.sqrt(theta2))
+    s = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
+    c = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    out = c[:, None, None] * (phi[:, :, None] * phi[:, None, :])
+    diagonal = 1.0 - c * theta2
+    sx, sy, sz = (s[:, None] * phi).T
+    out[:, 0, 0] += diagonal
+    out[:, 1, 1] += diagonal
+    out[:, 2, 2] += diagonal
+    out[:, 0, 1] -= sz
+    out[:, 1, 0] += sz
+    out[:, 0, 2] += sy
+    out[:, 2, 0] -= sy
+    out[:, 1, 2] -= sx
+    out[:, 2, 1] += sx
+    return out
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Return [v]× (N, 3, 3) for vectors v (N, 3)."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
+    return out
+
+
+def linear_recursion(m: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Return x with x(0) = c(0), x(k) = m(k)·x(k−1) + c(k); m (N, n, n), c (N, n).
+
+    The recursion is the unit lower block-bidiagonal system x(k) − m(k)·x(k−1) = c(k),
+    solved by LAPACK's banded triangular solver (forward substitution, O(N·n²)).
+    """
+    count, n = c.shape
+    if count == 0:
+        return np.zeros((0, n))
+    band = np.zeros((2 * n, count * n), order='F')
+    # band[n + i − j, n·(k−1) + j] = −m(k)[i, j]; band's memory is a C array [k − 1, j, n + i − j]
+    rows = band.T.reshape(count, n, 2 * n)
+    for j in range(n):
+        rows[:-1, j, n - j:2 * n - j] = -m[1:, :, j]
+    x, info = lapack.dtbtrs(band, c.reshape(-1, 1), uplo='L', diag='U', overwrite_b=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f'dtbtrs failed with info={info}')
+    return x.reshape(count, n)
+
+
+def _measurements(accel: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+    """Return the bias-compensated specific force in g (N, 3) and | |a| − g |² (N,) in m²/s⁴.
+
+    The specific force is not normalised: its average over a vibration is the up direction,
+    the average of a/|a| is not (the norm varies with the vibration's phase).
+    """
+    a = accel - np.array([0.0, p.accel_bias_y, p.accel_bias_z])
+    excess = np.sqrt(np.einsum('ij,ij->i', a, a)) - p.gravity
+    return a / p.gravity, excess * excess
+
+
+def _power_coefficients(steps: np.ndarray, dt: np.ndarray, excess2: np.ndarray,
+                        p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+    """Return (m, c) of the disturbance power s(k) = β·s(k−1) + (1 − β)·d(k)², β = e^(−dt/T_w)."""
+    window = max(p.disturbance_window, 1e-9)
+    beta = np.where(steps == Step.OK, np.exp(-dt / window), 0.0)
+    return beta[:, None, None], ((1.0 - beta) * excess2)[:, None]
+
+
+def _saturated(gyro: np.ndarray, p: KalmanParams) -> np.ndarray:
+    """Return True where a gyro axis reads at its full scale (clipped)."""
+    if p.gyro_full_scale <= 0.0:
+        return np.zeros(len(gyro), dtype=bool)
+    return np.any(np.abs(gyro) >= p.gyro_full_scale * SATURATION_FRACTION, axis=1)
+
+
+def _coefficients(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray, direction: np.ndarray,
+                  power: np.ndarray, p: KalmanParams, reference: np.ndarray | None = None):
+    """Return the recursions' (m, c): the reference stage's, or the main stage's given ū."""
+    g = gains(dt, power, _saturated(gyro, p), p)
+    ok = (steps == Step.OK)[:, None, None]
+    rate = gyro - np.array([p.gyro_bias, 0.0, 0.0]) if reference is None else gyro
+    rotation = rotations(-rate * dt[:, None])
+    if reference is None:
+        k = np.where(steps == Step.OK, g.reference, 1.0)
+        return (1.0 - k)[:, None, None] * rotation * ok, k[:, None] * direction
+    n = len(dt)
+    g1 = np.where(steps == Step.OK, g.angle, 1.0)[:, None, None]
+    g2 = np.where(steps == Step.OK, g.bias, 0.0)[:, None, None]
+    ref = reference / np.sqrt(np.einsum('ij,ij->i', reference, reference))[:, None]
+    cross = _skew(ref)
+    m = np.zeros((n, 6, 6))
+    m[:, :3, :3] = (1.0 - g1) * rotation * ok
+    m[:, :3, 3:] = -(1.0 - g1) * dt[:, None, None] * cross
+    # [ū]×·A column by column, and [ū]×² = ūūᵀ − I for the unit ū
+    m[:, 3:, :3] = -g2 * np.cross(ref[:, None, :], rotation.transpose(0, 2, 1)).transpose(
+        0, 2, 1) * ok
+    m[:, 3:, 3:] = np.eye(3) + g2 * dt[:, None, None] * (
+        ref[:, :, None] * ref[:, None, :] - np.eye(3))
+    c = np.empty((n, 6))
+    c[:, :3] = g1[:, :, 0] * direction
+    c[:, 3:] = g2[:, :, 0] * np.cross(ref, direction)
+    return m, c
+
+
+def _tilt(u: np.ndarray) -> np.ndarray:
+    return np.arctan2(u[:, 1], u[:, 2])
+
+
+class TiltKalman(_TiltEstimator):
+    """Estimate the tilt (rad) and the gyro bias (rad/s) with the filter of this module.
+
+    On the first sample (and after a stamp gap) u is seeded with the accelerometer
+    direction; b starts at (gyro_bias, 0, 0) and is kept across gaps and parameter changes.
+    """
+
+    def __init__(self, params: KalmanParams | None = None) -> None:
+        super().__init__(params if params is not None else KalmanParams())
+
+    def reset(self) -> None:
+        """Restart: forget the up direction and the learned bias."""
+        super().reset()
+        self._reference = np.zeros(3)
+        self._power = 0.0
+        self._state = np.zeros(6)
+        self._state[3] = self.params.gyro_bias
+
+    @property
+    def gyro_bias(self) -> tuple[float, float, float]:
+        """Return the estimated gyro bias (rad/s, x y z)."""
+        return tuple(float(b) for b in self._state[3:])
+
+    def update(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> float | None:
+        """Filter one sample (t s, gyro rad/s, accel m/s², x y z); return θ (rad) or None."""
+        if not is_finite(t, *gyro, *accel):
+            self.skipped.nonfinite += 1
+            return None
+        p = self.params
+        a = (accel[0], accel[1] - p.accel_bias_y, accel[2] - p.accel_bias_z)
+        if a == (0.0, 0.0, 0.0):
+            self.skipped.zero_accel += 1
+            return None
+        step = self._step(t)
+        if step is None:
+            return None
+        kind, dt = step
+        steps = np.array([kind], dtype=np.int8)
+        dts, w = np.array([dt]), np.array([gyro], dtype=float)
+        f, excess2 = _measurements(np.array([accel], dtype=float), p)
+        m, c = _power_coefficients(steps, dts, excess2, p)
+        self._power = m[0, 0, 0] * self._power + c[0, 0]
+        power = np.array([self._power])
+        m, c = _coefficients(steps, dts, w, f, power, p)
+        self._reference = m[0] @ self._reference + c[0]
+        m, c = _coefficients(steps, dts, w, f, power, p, self._reference[None, :])
+        self._state = m[0] @ self._state + c[0]
+        return float(_tilt(self._state[None, :3])[0])
+
+    @classmethod
+    def batch(cls, t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
+              params: KalmanParams | None = None) -> np.ndarray:
+        """Return θ (rad) for every sample, NaN where skipped; see :meth:`update`."""
+        return cls.batch_states(t, gyro, accel, params)[0]
+
+    @classmethod
+    def batch_states(cls, t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
+                     params: KalmanParams | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Return θ (N,) rad and the bias estimate (N, 3) rad/s, NaN where skipped."""
+        p = params if params is not None else KalmanParams()
+        t = np.asarray(t, dtype=float)
+        gyro = np.asarray(gyro, dtype=float)
+        accel = np.asarray(accel, dtype=float)
+        angle = np.full(len(t), np.nan)
+        bias = np.full((len(t), 3), np.nan)
+        a = accel - np.array([0.0, p.accel_bias_y, p.accel_bias_z])
+        finite = np.isfinite(t) & np.all(np.isfinite(gyro), 1) & np.all(np.isfinite(accel), 1)
+        used = np.flatnonzero(finite & np.any(a != 0.0, axis=1))
+        steps, dt = classify_steps(t[used], p.sample_time, p.max_gap)
+        kept_mask = steps <= Step.RESTART
+        kept = used[kept_mask]
+        steps, dt = steps[kept_mask], dt[kept_mask]
+        f, excess2 = _measurements(accel[kept], p)
+        power = linear_recursion(*_power_coefficients(steps, dt, excess2, p))[:, 0]
+        m, c = _coefficients(steps, dt, gyro[kept], f, power, p)
+        reference = linear_recursion(m, c)
+        m, c = _coefficients(steps, dt, gyro[kept], f, power, p, reference)
+        if len(c):
+            c[0, 3] += p.gyro_bias  # x(0) = m(0)·x(−1) + c(0), x(−1) = (0, b₀)
+        state = linear_recursion(m, c)
+        angle[kept] = _tilt(state[:, :3])
+        bias[kept] = state[:, 3:]
+        return angle, bias

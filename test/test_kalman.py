@@ -1,0 +1,158 @@
+"""Tests of the tilt Kalman filter and the complementary filter with options."""
+
+import dataclasses
+import math
+from pathlib import Path
+
+from minseg_tilt.core.complementary import ComplementaryOptions, OptionComplementaryFilter
+from minseg_tilt.core.estimators import ComplementaryFilter, EstimatorParams
+from minseg_tilt.core.kalman import KalmanParams, linear_recursion, rotations, TiltKalman
+from minseg_tilt.core.recordings import find_recordings, load_recording
+import numpy as np
+import pytest
+
+DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data'
+G = 9.80665
+
+
+def still(n=4000, rate=200.0, angle=-0.5, bias=(0.02, -0.01, 0.005), noise=0.05, seed=1):
+    """Return t, gyro, accel of a still sensor tilted by angle about x with a gyro bias."""
+    t = np.arange(n) / rate
+    accel = np.tile([0.0, G * math.sin(angle), G * math.cos(angle)], (n, 1))
+    accel += np.random.default_rng(seed).normal(0.0, noise, (n, 3))
+    gyro = np.zeros((n, 3)) + bias
+    return t, gyro, accel
+
+
+def per_sample(cls, params, t, gyro, accel):
+    f = cls(params)
+    out = [f.update(tk, g, a) for tk, g, a in zip(t, gyro, accel)]
+    return f, np.array([np.nan if v is None else v for v in out])
+
+
+def test_linear_recursion_equals_the_loop():
+    rng = np.random.default_rng(3)
+    m, c = rng.normal(0, 0.5, (50, 4, 4)), rng.normal(0, 1, (50, 4))
+    x = [c[0]]
+    for k in range(1, 50):
+        x.append(m[k] @ x[-1] + c[k])
+    np.testing.assert_allclose(linear_recursion(m, c), np.array(x), rtol=1e-12, atol=1e-12)
+
+
+def test_rotations_match_the_matrix_exponential():
+    from scipy.linalg import expm
+    phi = np.array([[0.3, -0.2, 0.1], [1e-6, 0.0, -2e-6], [0.0, 0.0, 0.0]])
+    for p, r in zip(phi, rotations(phi)):
+        skew = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
+        np.testing.assert_allclose(r, expm(skew), atol=1e-14)
+
+
+def test_still_sensor_learns_the_bias_across_gravity_and_holds_the_tilt():
+    t, gyro, accel = still()
+    angle, bias = TiltKalman.batch_states(t, gyro, accel)
+    assert angle[-1] == pytest.approx(-0.5, abs=math.radians(0.2))
+    up = np.array([0.0, math.sin(-0.5), math.cos(-0.5)])
+    true = np.array([0.02, -0.01, 0.005])
+    horizontal = true - true.dot(up) * up   # the part along gravity is unobservable
+    np.testing.assert_allclose(bias[-1], horizontal, atol=1.5e-3)
+
+
+def test_batch_equals_per_sample_with_gaps_skips_and_saturation():
+    t, gyro, accel = still(n=1500)
+    gyro[:, 0] += 3.0 * np.sin(t)              # rotating about x
+    gyro[200:205, 0] = math.radians(250.0)      # clipped at the full scale
+    t = t.copy()
+    t[300] = t[299]                             # duplicate stamp
+    t[600:] += 2.0                              # a gap: restart
+    accel[700] = np.nan                         # non-finite
+    accel[800] = 0.0                            # no direction
+    params = KalmanParams(gyro_bias=0.01)
+    f, loop = per_sample(TiltKalman, params, t, gyro, accel)
+    batch, bias = TiltKalman.batch_states(t, gyro, accel, params)
+    np.testing.assert_allclose(loop, batch, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(f.gyro_bias, bias[-1], atol=1e-12)
+    assert (f.skipped.nonpositive_dt, f.skipped.gap, f.skipped.nonfinite,
+            f.skipped.zero_accel) == (1, 1, 1, 1)
+    assert np.isnan(batch[[300, 600, 700, 800]]).all()
+
+
+def test_tilt_follows_through_upside_down():
+    n, rate = 2000, 100.0
+    t = np.arange(n) / rate
+    angle = 0.9 * t              # 0.9 rad/s about x, several turns
+    gyro = np.column_stack([np.full(n, 0.9), np.zeros(n), np.zeros(n)])
+    accel = np.column_stack([np.zeros(n), G * np.sin(angle), G * np.cos(angle)])
+    estimate = TiltKalman.batch(t, gyro, accel, KalmanParams())
+    error = np.angle(np.exp(1j * (estimate - angle)))
+    assert np.max(np.abs(error)) < 1e-3
+
+
+def test_saturated_rate_is_not_trusted():
+    n, rate = 400, 100.0
+    t = np.arange(n) / rate
+    true_rate = np.where((t > 1.0) & (t < 1.3), math.radians(350.0), 0.0)
+    angle = np.cumsum(true_rate) / rate
+    clipped = np.clip(true_rate, -math.radians(250.0), math.radians(250.0))
+    gyro = np.column_stack([clipped, np.zeros(n), np.zeros(n)])
+    accel = np.column_stack([np.zeros(n), G * np.sin(angle), G * np.cos(angle)])
+    on = TiltKalman.batch(t, gyro, accel, KalmanParams())
+    off = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0))
+    error_on = np.angle(np.exp(1j * (on[-1] - angle[-1])))
+    error_off = np.angle(np.exp(1j * (off[-1] - angle[-1])))
+    assert abs(error_on) < 0.5 * abs(error_off)
+
+
+def test_parameters_out_of_range_are_refused():
+    with pytest.raises(ValueError, match='accel_noise_density'):
+        KalmanParams(accel_noise_density=0.0)
+    with pytest.raises(ValueError, match='time_constant'):
+        ComplementaryOptions(time_constant=-1.0)
+
+
+def test_options_off_are_the_lab_filter_bit_for_bit():
+    t, gyro, accel = still(n=800)
+    gyro[:, 0] += np.sin(3 * t)
+    lab = ComplementaryFilter.batch(t, gyro, accel, EstimatorParams(alpha=0.9, gyro_bias=0.01))
+    options = OptionComplementaryFilter.batch(
+        t, gyro, accel, ComplementaryOptions(alpha=0.9, gyro_bias=0.01))
+    np.testing.assert_allclose(options, lab, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('options', [
+    ComplementaryOptions(time_constant=0.5),
+    ComplementaryOptions(accel_gating=True, saturation=True),
+    ComplementaryOptions(time_constant=2.0, accel_gating=True, saturation=True, max_gap=0.1),
+])
+def test_options_batch_equals_per_sample(options):
+    t, gyro, accel = still(n=900)
+    gyro[:, 0] += 4.0 * np.sin(2 * t)
+    accel[:, 1] += 3.0 * np.sin(13 * t)
+    t = t.copy()
+    t[500:] += 1.0
+    _, loop = per_sample(OptionComplementaryFilter, options, t, gyro, accel)
+    np.testing.assert_allclose(loop, OptionComplementaryFilter.batch(t, gyro, accel, options),
+                               rtol=0, atol=1e-12)
+
+
+def test_time_constant_keeps_the_response_at_any_rate():
+    steps = []
+    for rate in (25.0, 400.0):
+        t = np.arange(int(3 * rate)) / rate
+        accel = np.tile([0.0, 0.0, G], (len(t), 1))
+        accel[t >= 1.0] = [0.0, G * math.sin(0.2), G * math.cos(0.2)]
+        out = OptionComplementaryFilter.batch(t, np.zeros((len(t), 3)), accel,
+                                              ComplementaryOptions(time_constant=0.5))
+        steps.append(np.interp(1.5, t, out))
+    assert steps[0] == pytest.approx(steps[1], rel=0.05)
+
+
+def test_recording_batch_equals_per_sample():
+    paths = find_recordings(DATA)
+    if not paths:
+        pytest.skip('no shared recordings on this machine')
+    rec = load_recording(paths[-1])
+    k = slice(0, 3000)
+    params = dataclasses.replace(KalmanParams(), gyro_full_scale=0.0)
+    _, loop = per_sample(TiltKalman, params, rec.t[k], rec.gyro[k], rec.accel[k])
+    np.testing.assert_allclose(loop, TiltKalman.batch(rec.t[k], rec.gyro[k], rec.accel[k], params),
+                               rtol=0, atol=1e-12)
