@@ -27,6 +27,7 @@ setup(
             'gyro_estimator = minseg_tilt.gyro_estimator:main',
             'accel_estimator = minseg_tilt.accel_estimator:main',
             'complementary_estimator = minseg_tilt.complementary_estimator:main',
+            'kalman_estimator = minseg_tilt.kalman_estimator:main',
             'demo = minseg_tilt.demo:main',
             'sim = minseg_tilt.sim:main',
             'calibrate = minseg_tilt.calibrate:main',

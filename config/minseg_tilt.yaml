@@ -18,6 +18,17 @@ complementary_estimator:
     # Lab Task 10: alpha = 0.9 (time constant 0.36 s at the lab's 25 Hz).
     alpha: 0.9
 
+kalman_estimator:
+  ros__parameters:
+    # Datasheet and physics, not tuned to any recording (bench/README-accuracy.md says how).
+    gyro_noise_density: 8.726646259971648e-05   # rad/s/sqrt(Hz) = 0.005 deg/s/sqrt(Hz)
+    gyro_bias_walk: 0.0002                      # rad/s/sqrt(s)
+    accel_noise_density: 0.00392266             # m/s^2/sqrt(Hz) = 400 ug/sqrt(Hz)
+    accel_disturbance_time: 0.1                 # s
+    disturbance_window: 1.0                     # s
+    gyro_full_scale: 4.363323129985824          # rad/s = 250 deg/s (driver gyro_full_scale_dps)
+    gravity: 9.80665                            # m/s^2
+
 # port, baud, protocol and nominal_rate are left to the command line (-p port:=...): a
 # node-specific entry here would take precedence over it.
 driver:

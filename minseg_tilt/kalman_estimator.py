@@ -1,0 +1,67 @@
+"""Node ``kalman_estimator``: the tilt Kalman filter on ``tilt/kalman`` (rad).
+
+Beside the tilt it publishes the x component of the gyro bias it has learned on
+``tilt/kalman/gyro_bias`` (std_msgs/Float64, rad/s), so a user can watch it converge.
+"""
+
+import dataclasses
+
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64
+
+from minseg_tilt.core.kalman import KALMAN_RANGES, KalmanParams, TiltKalman
+from minseg_tilt.estimator_node import BIAS_AND_TIMING_SPECS, EstimatorNode, seconds, TILT_QOS
+from minseg_tilt.parameters import Spec
+from minseg_tilt.spin import main_for
+
+_DEFAULTS = KalmanParams()
+KALMAN_SPECS = (
+    Spec('gyro_bias', _DEFAULTS.gyro_bias, 'Gyro x bias the filter starts from (it learns the '
+         'bias itself; applies at start and on ~/reset)', 'rad/s', KALMAN_RANGES['gyro_bias']),
+    *(spec for spec in BIAS_AND_TIMING_SPECS if spec.name != 'gyro_bias'),
+    Spec('gyro_noise_density', _DEFAULTS.gyro_noise_density, 'Gyro rate noise density '
+         '(MPU-6050 datasheet: 0.005 deg/s/sqrt(Hz))', 'rad/s/sqrt(Hz)',
+         KALMAN_RANGES['gyro_noise_density']),
+    Spec('gyro_bias_walk', _DEFAULTS.gyro_bias_walk, 'Gyro bias random walk: how fast the '
+         'bias may wander, which sets how fast it is learned', 'rad/s/sqrt(s)',
+         KALMAN_RANGES['gyro_bias_walk']),
+    Spec('accel_noise_density', _DEFAULTS.accel_noise_density, 'Accelerometer noise density '
+         '(MPU-6050 datasheet: 400 ug/sqrt(Hz))', 'm/s^2/sqrt(Hz)',
+         KALMAN_RANGES['accel_noise_density']),
+    Spec('accel_disturbance_time', _DEFAULTS.accel_disturbance_time, 'Correlation time of '
+         'the acceleration not explained by gravity: the larger, the more the accelerometer '
+         'weight falls while | |a| - g | is large (Task 8)', 's',
+         KALMAN_RANGES['accel_disturbance_time']),
+    Spec('disturbance_window', _DEFAULTS.disturbance_window, 'Averaging time of '
+         '(|a| - g)^2, the disturbance power', 's', KALMAN_RANGES['disturbance_window']),
+    Spec('gyro_full_scale', _DEFAULTS.gyro_full_scale, 'Gyro full scale: a reading at it is '
+         'clipped and not trusted (Task 7); 0 disables the check', 'rad/s',
+         KALMAN_RANGES['gyro_full_scale']),
+    Spec('gravity', _DEFAULTS.gravity, 'Local gravity', 'm/s^2', KALMAN_RANGES['gravity']),
+)
+
+
+class KalmanEstimatorNode(EstimatorNode):
+    """Estimate the tilt and the gyro bias with the Kalman filter of minseg_tilt.core.kalman."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('kalman_estimator', TiltKalman, 'tilt/kalman', KALMAN_SPECS, **kwargs)
+        self._bias_publisher = self.create_publisher(Float64, 'tilt/kalman/gyro_bias', TILT_QOS)
+
+    def _params(self, values: dict) -> KalmanParams:
+        fields = {f.name for f in dataclasses.fields(KalmanParams)}
+        return KalmanParams(**{k: v for k, v in values.items() if k in fields})
+
+    def _on_imu(self, msg: Imu) -> None:
+        w, a = msg.angular_velocity, msg.linear_acceleration
+        angle = self.estimator.update(seconds(msg.header.stamp), (w.x, w.y, w.z), (a.x, a.y, a.z))
+        if angle is not None:
+            self._publisher.publish(Float64(data=angle))
+            self._bias_publisher.publish(Float64(data=self.estimator.gyro_bias[0]))
+
+
+main = main_for(KalmanEstimatorNode)
+
+
+if __name__ == '__main__':
+    main()
