@@ -1,4 +1,5 @@
-"""Accuracy benchmark: every minseg_tilt estimator and the published peers on recorded data.
+"""
+Accuracy benchmark: every minseg_tilt estimator and the published peers on recorded data.
 
 Runs on every recording CSV of the shared data folder and on the simulated lab session,
 scores with the convention of shared/data/README.md (RMS of the wrapped tilt error, degrees)
@@ -16,9 +17,6 @@ from pathlib import Path
 import sys
 import time
 
-import numpy as np
-import yaml
-
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
@@ -33,7 +31,9 @@ from minseg_tilt.core.recordings import Recording, score, wrapped_error  # noqa:
 from minseg_tilt.core.scaling import STANDARD_GRAVITY  # noqa: E402
 from minseg_tilt.core.simulation import lab_session, SensorModel  # noqa: E402
 from minseg_tilt.core.simulation import simulate, still_session  # noqa: E402
+import numpy as np  # noqa: E402
 from peers import PEERS  # noqa: E402
+import yaml  # noqa: E402
 
 CONFIG = HERE.parent / 'config' / 'minseg_tilt.yaml'
 SIM_PREFIX = 'sim/'
@@ -60,7 +60,8 @@ MINSEG_ONLY = ('gyro_bias', 'accel_bias_y', 'accel_bias_z', 'gyro_full_scale')
 
 
 def estimators(config: dict, foreign: bool) -> dict:
-    """Return name -> f(t, gyro, accel) for the minseg_tilt estimators with the shipped config.
+    """
+    Return name -> f(t, gyro, accel) for the minseg_tilt estimators with the shipped config.
 
     On a foreign IMU the MinSeg's own calibration (biases) and its ±250 °/s clipping level
     mean nothing: they are 0 there (0 full scale = no saturation check); the rest is as
@@ -69,7 +70,7 @@ def estimators(config: dict, foreign: bool) -> dict:
     def params(cls, node: str, **extra):
         values = dict(config[node])
         if foreign:
-            values.update({k: 0.0 for k in MINSEG_ONLY})
+            values.update(dict.fromkeys(MINSEG_ONLY, 0.0))
         values.update(extra)
         return cls(**_fields(cls, values))
 
@@ -102,7 +103,8 @@ def sim_recordings(rate_hz: float) -> list[Recording]:
 
 
 def optimal_bound_deg(model: SensorModel, rate_hz: float) -> float:
-    """Return the steady-state Kalman tilt error (deg) for the simulator's own noise.
+    """
+    Return the steady-state Kalman tilt error (deg) for the simulator's own noise.
 
     Still sensor, bias known (a constant bias is learned exactly in the limit): the angle is
     a random walk driven by the gyro noise, θ(k) = θ(k−1) + Ts·ω(k), observed by θa with the
@@ -193,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     still = next(name for name in scores if 'still_noise_only' in name)
     lab = next(name for name in scores if 'lab_session' in name)
     summary = (
-        f'Optimal linear filter bound for the simulator\'s noise at {args.sim_rate:g} Hz '
+        f"Optimal linear filter bound for the simulator's noise at {args.sim_rate:g} Hz "
         f'(steady-state Kalman, still sensor): {bound:.4f} deg; kalman on the still '
         f'noise-only session: {scores[still]["kalman"]:.4f} deg '
         f'({scores[still]["kalman"] / bound:.2f}x); on the lab session: '

@@ -1,4 +1,5 @@
-"""Published orientation filters as tilt estimators: VQF, Fusion (imufusion), ahrs.
+"""
+Published orientation filters as tilt estimators: VQF, Fusion (imufusion), ahrs.
 
 Each peer gets its documented defaults and the recording's sample times, and its orientation
 quaternion (sensor to earth, Hamilton, w first, earth z up) is turned into the tilt about the
@@ -11,7 +12,8 @@ import numpy as np
 
 
 def up_vector(quat: np.ndarray) -> np.ndarray:
-    """Return the earth's up direction in the sensor frame for sensor-to-earth quaternions.
+    """
+    Return the earth's up direction in the sensor frame for sensor-to-earth quaternions.
 
     quat is (N, 4) w, x, y, z; the result is the third row of the rotation matrix, R^T e_z.
     """

@@ -1,4 +1,5 @@
-"""Node ``kalman_estimator``: the tilt Kalman filter on ``tilt/kalman`` (rad).
+"""
+Node ``kalman_estimator``: the tilt Kalman filter on ``tilt/kalman`` (rad).
 
 Beside the tilt it publishes the x component of the gyro bias it has learned on
 ``tilt/kalman/gyro_bias`` (std_msgs/Float64, rad/s), so a user can watch it converge.
@@ -6,13 +7,12 @@ Beside the tilt it publishes the x component of the gyro bias it has learned on
 
 import dataclasses
 
-from sensor_msgs.msg import Imu
-from std_msgs.msg import Float64
-
 from minseg_tilt.core.kalman import KALMAN_RANGES, KalmanParams, TiltKalman
 from minseg_tilt.estimator_node import BIAS_AND_TIMING_SPECS, EstimatorNode, seconds, TILT_QOS
 from minseg_tilt.parameters import Spec
 from minseg_tilt.spin import main_for
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64
 
 _DEFAULTS = KalmanParams()
 KALMAN_SPECS = (

@@ -3,11 +3,10 @@
 import math
 from pathlib import Path
 
-import numpy as np
-import pytest
-
 from minseg_tilt.core.recordings import find_recordings, load_recording, rms_error_deg
 from minseg_tilt.core.recordings import score, score_mask, wrapped_error
+import numpy as np
+import pytest
 
 DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data'
 HEADER = 't_s,gx_rad_s,gy_rad_s,gz_rad_s,ax_m_s2,ay_m_s2,az_m_s2,truth_roll_rad'

@@ -1,4 +1,5 @@
-"""The complementary filter of lab eq. 3.2 with opt-in options beyond the lab.
+"""
+The complementary filter of lab eq. 3.2 with opt-in options beyond the lab.
 
 θc(k) = (1 − α(k))·θa(k) + α(k)·(θc(k−1) + dt·(ω(k) − b)), with every option off giving the
 lab's filter exactly (constant α). Each option has its own switch:
@@ -17,13 +18,12 @@ banded solve (:func:`minseg_tilt.core.kalman.linear_recursion`).
 from collections.abc import Sequence
 import dataclasses
 
-import numpy as np
-
 from minseg_tilt.core.estimators import _TiltEstimator, accel_angle, TWO_PI, wrap_angle
 from minseg_tilt.core.kalman import linear_recursion, MPU6050_GYRO_FULL_SCALE
 from minseg_tilt.core.kalman import SATURATION_FRACTION
 from minseg_tilt.core.scaling import STANDARD_GRAVITY
 from minseg_tilt.core.timing import classify_steps, is_finite, Step
+import numpy as np
 
 OPTION_RANGES = {
     'gyro_bias': (-35.0, 35.0),            # rad/s
@@ -80,7 +80,8 @@ def blend(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray, accel: np.ndarray
 
 
 class OptionComplementaryFilter(_TiltEstimator):
-    """Lab eq. 3.2 with the options of :class:`ComplementaryOptions`.
+    """
+    Lab eq. 3.2 with the options of :class:`ComplementaryOptions`.
 
     Seeded with θa on the first sample and after a gap; θa is unwrapped across ±pi as in
     :class:`minseg_tilt.core.estimators.ComplementaryFilter`; the output is wrapped.
@@ -145,4 +146,3 @@ class OptionComplementaryFilter(_TiltEstimator):
         angle = linear_recursion(alpha[:, None, None], drive[:, None])[:, 0]
         out[kept] = wrap_angle(angle)
         return out
-

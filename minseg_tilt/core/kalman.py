@@ -1,4 +1,5 @@
-"""Tilt Kalman filter: the up direction and the gyro bias as states, tuned by sensor physics.
+"""
+Tilt Kalman filter: the up direction and the gyro bias as states, tuned by sensor physics.
 
 The filter tracks u, the earth's up direction in the sensor frame (what the accelerometer
 reads at rest, normalised), and b, the gyro bias (rad/s, three axes). The tilt about x is
@@ -36,12 +37,11 @@ from collections.abc import Sequence
 import dataclasses
 import math
 
-import numpy as np
-from scipy.linalg import lapack
-
 from minseg_tilt.core.estimators import _TiltEstimator
 from minseg_tilt.core.scaling import COUNTS_PER_FULL_SCALE, INT16_MAX, STANDARD_GRAVITY
 from minseg_tilt.core.timing import classify_steps, is_finite, Step
+import numpy as np
+from scipy.linalg import lapack
 
 # MPU-6050 datasheet (PS-MPU-6000A rev 3.4): rate noise spectral density 0.005 °/s/√Hz,
 # accelerometer power spectral density 400 µg/√Hz.
@@ -118,7 +118,8 @@ def gains(dt, power, saturated, p: KalmanParams) -> Gains:
 
 
 def rotations(phi: np.ndarray) -> np.ndarray:
-    """Return exp([φ]×) (N, 3, 3) for rotation vectors φ (N, 3) in rad (Rodrigues).
+    """
+    Return exp([φ]×) (N, 3, 3) for rotation vectors φ (N, 3) in rad (Rodrigues).
 
     exp([φ]×) = I + s·[φ]× + c·[φ]×², [φ]×² = φφᵀ − |φ|²·I, s = sin|φ|/|φ|,
     c = (1 − cos|φ|)/|φ|² (their series below 1e-4 rad).
@@ -153,7 +154,8 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 
 def linear_recursion(m: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Return x with x(0) = c(0), x(k) = m(k)·x(k−1) + c(k); m (N, n, n), c (N, n).
+    """
+    Return x with x(0) = c(0), x(k) = m(k)·x(k−1) + c(k); m (N, n, n), c (N, n).
 
     The recursion is the unit lower block-bidiagonal system x(k) − m(k)·x(k−1) = c(k),
     solved by LAPACK's banded triangular solver (forward substitution, O(N·n²)).
@@ -173,7 +175,8 @@ def linear_recursion(m: np.ndarray, c: np.ndarray) -> np.ndarray:
 
 
 def _measurements(accel: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
-    """Return the bias-compensated specific force in g (N, 3) and | |a| − g |² (N,) in m²/s⁴.
+    """
+    Return the bias-compensated specific force in g (N, 3) and | |a| − g |² (N,) in m²/s⁴.
 
     The specific force is not normalised: its average over a vibration is the up direction,
     the average of a/|a| is not (the norm varies with the vibration's phase).
@@ -232,7 +235,8 @@ def _tilt(u: np.ndarray) -> np.ndarray:
 
 
 class TiltKalman(_TiltEstimator):
-    """Estimate the tilt (rad) and the gyro bias (rad/s) with the filter of this module.
+    """
+    Estimate the tilt (rad) and the gyro bias (rad/s) with the filter of this module.
 
     On the first sample (and after a stamp gap) u is seeded with the accelerometer
     direction; b starts at (gyro_bias, 0, 0) and is kept across gaps and parameter changes.

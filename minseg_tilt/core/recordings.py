@@ -1,4 +1,5 @@
-"""Recorded IMU data with reference tilt angles, and the benchmark's scoring convention.
+"""
+Recorded IMU data with reference tilt angles, and the benchmark's scoring convention.
 
 A recording is a CSV file with a header row (shared/data/README.md): ``t_s`` (s), gyro
 ``gx_rad_s, gy_rad_s, gz_rad_s`` (rad/s), specific force ``ax_m_s2, ay_m_s2, az_m_s2`` (m/s²),
@@ -78,7 +79,8 @@ def wrapped_error(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 def score_mask(t: np.ndarray, truth: np.ndarray, pitch: np.ndarray | None = None,
                movement: np.ndarray | None = None) -> np.ndarray:
-    """Return the samples scored: truth finite, after the first 2 s, BROAD's motion window.
+    """
+    Return the samples scored: truth finite, after the first 2 s, BROAD's motion window.
 
     Where a movement column exists only movement == 1 counts, and where a pitch column exists
     only |pitch| < 20° counts (tilt about x is ill defined at large pitch).
@@ -94,7 +96,8 @@ def score_mask(t: np.ndarray, truth: np.ndarray, pitch: np.ndarray | None = None
 
 
 def rms_error_deg(estimate: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
-    """Return the RMS of the wrapped error in degrees over the samples in mask.
+    """
+    Return the RMS of the wrapped error in degrees over the samples in mask.
 
     A nan estimate on a scored sample makes the score nan: a sample is never dropped silently.
     """
