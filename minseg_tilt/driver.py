@@ -101,6 +101,8 @@ class DriverNode(Node):
         self.connected = False
         self.last_error = ''
         self.bytes_read = 0
+        self.reconnects = 0  # opens after the first one
+        self._opens = 0
         self._opened = {name: values[name] for name in REOPEN_ON}
         self._opened_at = time.monotonic()
         self._bytes_at = self._opened_at  # monotonic s of the last bytes read
@@ -110,7 +112,7 @@ class DriverNode(Node):
         self._stop = threading.Event()
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self._publisher = self.create_publisher(Imu, 'imu/data_raw', qos_profile_sensor_data)
+        self.publisher = self.create_publisher(Imu, 'imu/data_raw', qos_profile_sensor_data)
         self._reader = threading.Thread(target=self._read_forever, name='minseg_serial',
                                         daemon=True)
         self._reader.start()
@@ -186,6 +188,8 @@ class DriverNode(Node):
             self.parser.reset()
         self.clock.reanchor()
         self.connected = True
+        self.reconnects = self._opens
+        self._opens += 1
         self.get_logger().info(
             f'reading {values["port"]} at {values["baud"]} baud, protocol {values["protocol"]}')
         return port, ''
@@ -223,7 +227,7 @@ class DriverNode(Node):
         conversion = self._conversion
         for sample in samples:
             stamp = self.clock.stamp(arrival, sample.t_us)
-            self._publisher.publish(conversion.message(sample, stamp))
+            self.publisher.publish(conversion.message(sample, stamp))
 
     def diagnose(self):
         """
@@ -252,6 +256,7 @@ class DriverNode(Node):
             'port': values['port'], 'baud': values['baud'], 'connected': self.connected,
             'protocol': values['protocol'], 'detected': self.parser.detected or 'none',
             'rate': rate, 'nominal_rate': nominal, 'bytes_read': self.bytes_read,
+            'reconnects': self.reconnects,
             **counters, 'device_resets': resets, 'last_error': self.last_error or 'none'}
         return make_status(f'{self.get_name()}: MinSeg serial link', values['port'], findings,
                            f'streaming at {rate:.1f} Hz', report)

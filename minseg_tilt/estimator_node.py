@@ -8,12 +8,15 @@ from minseg_tilt.diagnostics import DiagnosticsPublisher, Finding, make_status, 
 from minseg_tilt.parameters import check, declare_all, Spec
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 TILT_QOS = QoSProfile(depth=10)
+# Sensor-data QoS (best effort, volatile) with a queue deep enough for 0.2 s at 1 kHz, so a
+# burst of service calls that holds the executor up does not cost samples.
+IMU_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT)
 SKIP_WORDS = {'nonfinite': 'non-finite', 'zero_accel': 'zero acceleration',
               'nonpositive_dt': 'dt <= 0', 'gap': 'after a gap'}
 
@@ -59,7 +62,7 @@ class EstimatorNode(Node):
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._publisher = self.create_publisher(Float64, topic, TILT_QOS)
-        self.create_subscription(Imu, 'imu/data_raw', self._on_imu, qos_profile_sensor_data)
+        self.create_subscription(Imu, 'imu/data_raw', self._on_imu, IMU_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.diagnostics = DiagnosticsPublisher(self, self.diagnose)
 
