@@ -42,7 +42,7 @@ def decode(stream: bytes, protocol: str = 'auto', chunk: int | None = None):
 
 def counters(parser: StreamParser, **nonzero: int) -> dict:
     """Return the parser's counters as a dict, to compare with the expected nonzero ones."""
-    expected = {name: 0 for name in dataclasses.asdict(parser.counters)}
+    expected = dict.fromkeys(dataclasses.asdict(parser.counters), 0)
     expected.update(nonzero)
     return expected
 
@@ -228,8 +228,8 @@ def test_saturated_gyro_samples_are_marked_and_counted():
                                             source='csv')),
     (b'0,1,2,3,4,5,6\r\n', RawSample((1, 2, 3), (4, 5, 6), t_us=0, source='csv')),
     (b'a/g:\t1\t2\t3\t4\t5\t6\r\n', RawSample((1, 2, 3), (4, 5, 6), source='i2cdevlib')),
-    (b'a/g: -1  -2 -3\t-4 -5 -6\n', RawSample((-1, -2, -3), (-4, -5, -6),
-                                             source='i2cdevlib')),
+    (b'a/g: -1  -2 -3\t-4 -5 -6\n',
+     RawSample((-1, -2, -3), (-4, -5, -6), source='i2cdevlib')),
 ])
 def test_text_lines_in_their_accepted_spellings(line, sample):
     assert decode(line)[0] == [sample]

@@ -1,4 +1,5 @@
-"""Property-based tests of the stream parser over all three formats (hypothesis).
+"""
+Property-based tests of the stream parser over all three formats (hypothesis).
 
 The streams are built from pieces: valid frames and lines, comments, random bytes, text-like
 noise, truncated frames and lines, frames with a flipped bit and bare sync bytes. What a
@@ -223,10 +224,10 @@ def test_lines_in_noise_are_all_recovered_unless_noise_touches_them(protocol, da
 
 
 @FUZZ
-@given(pieces, st.sampled_from(['csv', 'i2cdevlib']), st.lists(st.integers(0, 3000),
-                                                                max_size=10))
-def test_text_protocols_decode_exactly_the_valid_lines_between_line_ends(parts, protocol,
-                                                                        cuts):
+@given(pieces, st.sampled_from(['csv', 'i2cdevlib']),
+       st.lists(st.integers(0, 3000), max_size=10))
+def test_text_protocols_decode_exactly_the_valid_lines_between_line_ends(
+        parts, protocol, cuts):
     stream = b''.join(parts)
     parser = StreamParser(protocol)
     samples = feed_in_chunks(parser, stream, [c for c in cuts if c <= len(stream)])

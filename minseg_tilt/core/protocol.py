@@ -1,4 +1,5 @@
-"""The MinSeg's serial stream: binary v1 frames, CSV lines and i2cdevlib lines.
+"""
+The MinSeg's serial stream: binary v1 frames, CSV lines and i2cdevlib lines.
 
 Wire formats as in serial-protocol.md. ``StreamParser`` decodes any of them incrementally:
 bytes may be split anywhere across ``feed()`` calls, garbage is skipped by scanning for the
@@ -53,7 +54,8 @@ class RawSample:
 
 @dataclass(slots=True)
 class StreamCounters:
-    """What a StreamParser has seen since it was made (reset() keeps them).
+    """
+    What a StreamParser has seen since it was made (reset() keeps them).
 
     ``frames`` counts decoded samples of every format (binary frames and text lines).
     ``skipped_bytes`` counts bytes of runs that end at a sync without a line end, and the
@@ -84,7 +86,8 @@ def _check_int16(values) -> None:
 
 
 def encode_frame(sample: RawSample) -> bytes:
-    """Return the 25-byte binary v1 frame of sample (seq mod 2**16, t_us mod 2**32).
+    """
+    Return the 25-byte binary v1 frame of sample (seq mod 2**16, t_us mod 2**32).
 
     A missing temp is sent as 0; seq and t_us are required.
     """
@@ -155,7 +158,8 @@ def parse_i2cdevlib_line(line: bytes) -> RawSample | None:
 
 
 class StreamParser:
-    """Decode the MinSeg's byte stream into RawSamples, incrementally.
+    """
+    Decode the MinSeg's byte stream into RawSamples, incrementally.
 
     protocol is 'binary', 'csv', 'i2cdevlib' or 'auto'. In 'auto' the decision is made per
     frame or line: a sync pair starts a binary frame, anything else is text up to the line
