@@ -16,6 +16,7 @@ from minseg_tilt.diagnostics import (CRC_FAILURE_FRACTION, DiagnosticsPublisher,
 from minseg_tilt.parameters import check, declare_all, Spec
 from minseg_tilt.spin import main_for
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu
@@ -115,6 +116,7 @@ class DriverNode(Node):
         self.publisher = self.create_publisher(Imu, 'imu/data_raw', qos_profile_sensor_data)
         self._reader = threading.Thread(target=self._read_forever, name='minseg_serial',
                                         daemon=True)
+        self.context.on_shutdown(self._stop.set)  # Ctrl-C: the reader stops first
         self._reader.start()
         self.diagnostics = DiagnosticsPublisher(self, self.diagnose)
 
@@ -225,9 +227,14 @@ class DriverNode(Node):
             return
         arrival = self.get_clock().now().nanoseconds * 1e-9
         conversion = self._conversion
-        for sample in samples:
-            stamp = self.clock.stamp(arrival, sample.t_us)
-            self.publisher.publish(conversion.message(sample, stamp))
+        try:
+            for sample in samples:
+                stamp = self.clock.stamp(arrival, sample.t_us)
+                self.publisher.publish(conversion.message(sample, stamp))
+        except _rclpy.RCLError:
+            if self.context.ok():
+                raise
+            self._stop.set()  # the context went down between the check and the publish
 
     def diagnose(self):
         """
