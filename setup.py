@@ -31,6 +31,7 @@ setup(
             'demo = minseg_tilt.demo:main',
             'sim = minseg_tilt.sim:main',
             'calibrate = minseg_tilt.calibrate:main',
+            'record = minseg_tilt.record:main',
             'pipeline = minseg_tilt.pipeline:main',
         ],
     },
