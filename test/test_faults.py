@@ -201,11 +201,12 @@ def test_twenty_unplugs_while_streaming_keep_stamps_increasing_and_estimates_goi
     stamps = [seconds(m) for m in received]
     assert all(b > a for a, b in zip(stamps, stamps[1:])), 'a stamp went backwards'
     assert driver.reconnects == 20
-    assert all(math.isfinite(m.data) for m in tilt)
-    assert node.estimator.skipped.nonpositive_dt == 0
-    # The board kept sampling while unplugged: the estimate follows it through every gap.
-    assert abs(tilt[-1].data - math.atan2(received[-1].linear_acceleration.y,
-                                          received[-1].linear_acceleration.z)) < 0.05
+    assert wait_for(lambda: node.received == len(received) and len(tilt) == node.published)
+    assert node.estimator.skipped.total == 0
+    # The board kept sampling while unplugged: the filter integrates across every gap.
+    t, gyro, accel = arrays(received)
+    expected = ComplementaryFilter.batch(t, gyro, accel, node.estimator.params)
+    np.testing.assert_allclose([m.data for m in tilt], expected, rtol=0, atol=1e-12)
 
 
 def test_board_reset_restarts_seq_and_clock_but_stamps_and_estimates_continue(ros, board):
