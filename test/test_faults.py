@@ -201,7 +201,9 @@ def test_twenty_unplugs_while_streaming_keep_stamps_increasing_and_estimates_goi
     stamps = [seconds(m) for m in received]
     assert all(b > a for a, b in zip(stamps, stamps[1:])), 'a stamp went backwards'
     assert driver.reconnects == 20
-    assert wait_for(lambda: node.received == len(received) and len(tilt) == node.published)
+    time.sleep(0.2)  # let the last bytes in the pty reach the driver
+    assert wait_for(lambda: driver.parser.counters.frames == len(received) == node.received
+                    and len(tilt) == node.published)
     assert node.estimator.skipped.total == 0
     # The board kept sampling while unplugged: the filter integrates across every gap.
     t, gyro, accel = arrays(received)
