@@ -22,9 +22,9 @@ kalman_estimator:
   ros__parameters:
     # Datasheet and physics, not tuned to any recording (bench/README-accuracy.md says how).
     gyro_noise_density: 8.726646259971648e-05   # rad/s/sqrt(Hz) = 0.005 deg/s/sqrt(Hz)
-    gyro_bias_walk: 0.0002                      # rad/s/sqrt(s)
+    gyro_bias_walk: 1.0e-05                     # rad/s/sqrt(s)
     accel_noise_density: 0.00392266             # m/s^2/sqrt(Hz) = 400 ug/sqrt(Hz)
-    accel_disturbance_time: 0.1                 # s
+    accel_disturbance_time: 0.0                 # s; > 0 weights the accelerometer down
     disturbance_window: 1.0                     # s
     gyro_full_scale: 4.363323129985824          # rad/s = 250 deg/s (driver gyro_full_scale_dps)
     gravity: 9.80665                            # m/s^2

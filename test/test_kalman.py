@@ -6,7 +6,7 @@ from pathlib import Path
 
 from minseg_tilt.core.complementary import ComplementaryOptions, OptionComplementaryFilter
 from minseg_tilt.core.estimators import ComplementaryFilter, EstimatorParams
-from minseg_tilt.core.kalman import KalmanParams, linear_recursion, rotations, TiltKalman
+from minseg_tilt.core.kalman import gains, KalmanParams, linear_recursion, rotations, TiltKalman
 from minseg_tilt.core.recordings import find_recordings, load_recording
 import numpy as np
 import pytest
@@ -156,3 +156,24 @@ def test_recording_batch_equals_per_sample():
     _, loop = per_sample(TiltKalman, params, rec.t[k], rec.gyro[k], rec.accel[k])
     np.testing.assert_allclose(loop, TiltKalman.batch(rec.t[k], rec.gyro[k], rec.accel[k], params),
                                rtol=0, atol=1e-12)
+
+
+def test_accelerometer_weight_falls_with_the_unexplained_acceleration():
+    p = KalmanParams(accel_disturbance_time=0.1)
+    dt = np.full(3, 0.01)
+    noise_floor = p.accel_noise_density ** 2 / 0.01
+    g = gains(dt, np.array([noise_floor, 1.0, 100.0]), np.zeros(3, bool), np.full(3, 1e6), p)
+    assert g.angle[0] > g.angle[1] > g.angle[2]
+    assert g.bias[0] > g.bias[1] > g.bias[2]
+    off = gains(dt, np.array([100.0] * 3), np.zeros(3, bool), np.full(3, 1e6), KalmanParams())
+    np.testing.assert_allclose(off.angle, g.angle[0])
+
+
+def test_growing_memory_gains_start_the_filter_and_hand_over_to_steady_state():
+    p = KalmanParams()
+    n = np.array([2.0, 10.0, 1e7])
+    g = gains(np.full(3, 0.01), np.zeros(3), np.zeros(3, bool), n, p)
+    np.testing.assert_allclose(g.angle[:2], 2 * (2 * n[:2] - 1) / (n[:2] * (n[:2] + 1)))
+    assert g.angle[2] == pytest.approx(-math.expm1(-0.01 * math.sqrt(
+        p.gyro_noise_density ** 2 / (p.accel_noise_density / p.gravity) ** 2
+        + 2 * p.gyro_bias_walk / (p.accel_noise_density / p.gravity))))

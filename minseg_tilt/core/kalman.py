@@ -9,7 +9,8 @@ Model, per sample of spacing dt (s):
 
 * propagation with all three gyro axes (gravity-vector propagation, exact for any rotation):
   u⁻ = A·u + dt·(b × ū), with A = exp(-[ω·dt]×) the rotation of the raw rate ω (rad/s);
-* measurement: the accelerometer direction â = a/|a| = u + noise;
+* measurement: the specific force in g, â = a/g = u + noise (not normalised: the average
+  of a/g over a zero-mean vibration or push is the up direction, that of a/|a| is not);
 * correction: u = u⁻ + g₁·e and b = b + g₂·(ū × e), e = â − u⁻.
 
 ū is a reference up direction from a first, bias-free stage (the same propagation with a
@@ -23,12 +24,16 @@ sample from the physical noise figures (continuous-time power spectral densities
 
 * gyro angle random walk q_g = N_g² (rad²/s) from the gyro noise density N_g (rad/s/√Hz);
 * bias random walk q_b = K_b² (rad²/s³) from the bias random walk K_b (rad/s/√s);
-* accelerometer direction noise r = (N_a² + T_d·d²)/g² (rad²·s) from the accelerometer noise
-  density N_a (m/s²/√Hz), where d = | |a| − g | (m/s²) is the part of the specific force that
-  gravity cannot explain (Task 8: the robot accelerates), treated as a disturbance with
-  correlation time T_d (s);
+* accelerometer direction noise r = (N_a² + T_d·s)/g² (rad²·s) from the accelerometer noise
+  density N_a (m/s²/√Hz), where s (m²/s⁴) is the power of d = | |a| − g |, the part of the
+  specific force that gravity cannot explain (Task 8: the robot accelerates), averaged over
+  T_w s, less the accelerometer's own noise, and treated as a disturbance with correlation
+  time T_d (s); T_d = 0 (the default: the benchmark shows the gating costs accuracy on
+  every disturbed recording) keeps the accelerometer weight constant;
 
 k₁ = √(q_g/r + 2√(q_b/r)), k₂ = √(q_b/r) (1/s and 1/s²), g₁ = 1 − exp(−k₁·dt), g₂ = k₂·dt.
+After a seed, until these take over, the growing-memory gains of an unknown constant angle
+and bias are used (what a Kalman filter with an unbounded initial covariance does).
 A sample with a gyro axis at its full scale (Task 7) carries an unknown rate: its angle
 noise grows by the full scale squared over the step and the bias is not corrected on it.
 """
@@ -73,9 +78,9 @@ class KalmanParams:
     """Tuning of the tilt Kalman filter, in physical units; assign a new one to retune live."""
 
     gyro_noise_density: float = MPU6050_GYRO_NOISE_DENSITY     # rad/s/√Hz, N_g
-    gyro_bias_walk: float = 2e-4                               # rad/s/√s, K_b
+    gyro_bias_walk: float = 1e-5                               # rad/s/√s, K_b
     accel_noise_density: float = MPU6050_ACCEL_NOISE_DENSITY   # m/s²/√Hz, N_a
-    accel_disturbance_time: float = 0.1                        # s, T_d
+    accel_disturbance_time: float = 0.0                        # s, T_d; 0 = no gating
     disturbance_window: float = 1.0                            # s, T_w
     gyro_full_scale: float = MPU6050_GYRO_FULL_SCALE           # rad/s; 0 = never saturated
     gravity: float = STANDARD_GRAVITY                          # m/s², g
@@ -101,20 +106,42 @@ class Gains:
     bias: np.ndarray        # g₂ = k₂·dt (1/s), 0 on a saturated sample
 
 
-def gains(dt, power, saturated, p: KalmanParams) -> Gains:
-    """Return the gains for steps dt (s), disturbance power s (m²/s⁴) and saturation flags."""
-    r = (p.accel_noise_density ** 2 + p.accel_disturbance_time * power) / p.gravity ** 2
+def gains(dt, power, saturated, count, p: KalmanParams) -> Gains:
+    """
+    Return the gains for steps dt (s), disturbance power s (m²/s⁴), saturation, sample count.
+
+    ``count`` is the number of samples since the filter was seeded (1 on the seed). Until
+    the steady-state gains take over, the growing-memory gains of a constant angle and bias
+    (the Kalman gains of an unknown start, 2(2n − 1)/(n(n + 1)) and 6/(n(n + 1)·dt)) are
+    used, weighted down by the same disturbance factor as the accelerometer noise.
+    """
+    dt = np.where(dt > 0.0, dt, 1.0)  # a seeding sample (dt = 0) uses no gain
+    noise = p.accel_noise_density ** 2
+    # the accelerometer's own noise in (|a| − g)² (per-sample variance N_a²/dt) is no motion
+    disturbance = p.accel_disturbance_time * np.maximum(power - noise / dt, 0.0)
+    r = (noise + disturbance) / p.gravity ** 2                              # rad²·s
+    weight = noise / (noise + disturbance)
     q_g = p.gyro_noise_density ** 2 + saturated * (p.gyro_full_scale ** 2 * dt)  # rad²/s
     q_b = p.gyro_bias_walk ** 2                                            # rad²/s³
     # reference stage: exact discrete steady state of θ(k) = θ(k−1) + w, z = θ + v
-    dt = np.where(dt > 0.0, dt, 1.0)  # a seeding sample (dt = 0) uses no gain
     q = q_g * dt
     r_k = r / dt
     prior = 0.5 * (q + np.sqrt(q * q + 4.0 * q * r_k))
     k2 = np.sqrt(q_b / r)
     k1 = np.sqrt(q_g / r + 2.0 * k2)
-    return Gains(reference=prior / (prior + r_k), angle=-np.expm1(-k1 * dt),
-                 bias=np.where(saturated, 0.0, k2 * dt))
+    n = np.maximum(count, 1.0)
+    angle = np.maximum(-np.expm1(-k1 * dt), weight * 2.0 * (2.0 * n - 1.0) / (n * (n + 1.0)))
+    bias = np.maximum(k2 * dt, weight * 6.0 / (n * (n + 1.0) * dt))
+    reference = np.maximum(prior / (prior + r_k), weight / n)
+    return Gains(reference=reference, angle=np.minimum(angle, 1.0),
+                 bias=np.where(saturated, 0.0, bias))
+
+
+def counts(steps: np.ndarray) -> np.ndarray:
+    """Return the number of samples since the last seed (FIRST or RESTART), 1 on a seed."""
+    index = np.arange(len(steps))
+    last_seed = np.maximum.accumulate(np.where(steps != Step.OK, index, 0))
+    return (index - last_seed + 1).astype(float)
 
 
 def rotations(phi: np.ndarray) -> np.ndarray:
@@ -202,9 +229,10 @@ def _saturated(gyro: np.ndarray, p: KalmanParams) -> np.ndarray:
 
 
 def _coefficients(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray, direction: np.ndarray,
-                  power: np.ndarray, p: KalmanParams, reference: np.ndarray | None = None):
+                  power: np.ndarray, count: np.ndarray, p: KalmanParams,
+                  reference: np.ndarray | None = None):
     """Return the recursions' (m, c): the reference stage's, or the main stage's given ū."""
-    g = gains(dt, power, _saturated(gyro, p), p)
+    g = gains(dt, power, _saturated(gyro, p), count, p)
     ok = (steps == Step.OK)[:, None, None]
     rate = gyro - np.array([p.gyro_bias, 0.0, 0.0]) if reference is None else gyro
     rotation = rotations(-rate * dt[:, None])
@@ -250,6 +278,7 @@ class TiltKalman(_TiltEstimator):
         super().reset()
         self._reference = np.zeros(3)
         self._power = 0.0
+        self._count = 0
         self._state = np.zeros(6)
         self._state[3] = self.params.gyro_bias
 
@@ -278,9 +307,11 @@ class TiltKalman(_TiltEstimator):
         m, c = _power_coefficients(steps, dts, excess2, p)
         self._power = m[0, 0, 0] * self._power + c[0, 0]
         power = np.array([self._power])
-        m, c = _coefficients(steps, dts, w, f, power, p)
+        self._count = 1 if kind != Step.OK else self._count + 1
+        count = np.array([float(self._count)])
+        m, c = _coefficients(steps, dts, w, f, power, count, p)
         self._reference = m[0] @ self._reference + c[0]
-        m, c = _coefficients(steps, dts, w, f, power, p, self._reference[None, :])
+        m, c = _coefficients(steps, dts, w, f, power, count, p, self._reference[None, :])
         self._state = m[0] @ self._state + c[0]
         return float(_tilt(self._state[None, :3])[0])
 
@@ -309,9 +340,10 @@ class TiltKalman(_TiltEstimator):
         steps, dt = steps[kept_mask], dt[kept_mask]
         f, excess2 = _measurements(accel[kept], p)
         power = linear_recursion(*_power_coefficients(steps, dt, excess2, p))[:, 0]
-        m, c = _coefficients(steps, dt, gyro[kept], f, power, p)
+        count = counts(steps)
+        m, c = _coefficients(steps, dt, gyro[kept], f, power, count, p)
         reference = linear_recursion(m, c)
-        m, c = _coefficients(steps, dt, gyro[kept], f, power, p, reference)
+        m, c = _coefficients(steps, dt, gyro[kept], f, power, count, p, reference)
         if len(c):
             c[0, 3] += p.gyro_bias  # x(0) = m(0)·x(−1) + c(0), x(−1) = (0, b₀)
         state = linear_recursion(m, c)
