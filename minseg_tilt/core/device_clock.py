@@ -7,7 +7,9 @@ offset' tracks the lower envelope of the arrivals (the least-delayed samples): i
 down to any arrival it would pass and creeps up slowly otherwise, so the spacing of the
 stamps is the device's sample spacing, not the USB jitter. The slope (the board's clock
 rate against the host's) is fitted robustly to the per-window minima of arrival minus
-device time. Without micros() the device time is the sample count over the nominal rate.
+device time: first against slope 1, then again against the fitted slope, so the clock has
+settled some 7 s of device time after it starts. Without micros() the device time is the
+sample count over the nominal rate.
 """
 
 from collections import deque
