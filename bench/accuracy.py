@@ -164,6 +164,8 @@ def plot_worst(rec: Recording, estimates: dict, path: Path) -> None:
     mask = rec.score_mask()
     fig, ax = plt.subplots(figsize=(12, 5))
     for name, angle in estimates.items():
+        if name in ('gyro', 'accel'):   # the lab's single-sensor baselines swamp the plot
+            continue
         error = np.degrees(wrapped_error(angle, rec.truth))
         error[~mask] = np.nan
         ax.plot(rec.t, error, lw=0.7, label=name)
@@ -172,7 +174,7 @@ def plot_worst(rec: Recording, estimates: dict, path: Path) -> None:
     ax.set_ylabel('tilt error (deg), scored samples')
     ax.set_title(f'{rec.name}: error over time (clipped to ±10°)')
     ax.grid(True)
-    ax.legend(ncol=5, fontsize=8)
+    ax.legend(loc='upper right', ncol=4, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -177,3 +177,18 @@ def test_growing_memory_gains_start_the_filter_and_hand_over_to_steady_state():
     assert g.angle[2] == pytest.approx(-math.expm1(-0.01 * math.sqrt(
         p.gyro_noise_density ** 2 / (p.accel_noise_density / p.gravity) ** 2
         + 2 * p.gyro_bias_walk / (p.accel_noise_density / p.gravity))))
+
+
+def test_options_filter_upside_down_with_spikes_stays_on_its_branch():
+    n, rate = 3000, 200.0
+    t = np.arange(n) / rate
+    angle = math.pi - 0.01
+    accel = np.tile([0.0, G * math.sin(angle), G * math.cos(angle)], (n, 1))
+    accel += np.random.default_rng(5).normal(0.0, 0.3, (n, 3))
+    accel[::97, 1] += 60.0 * np.sign(np.sin(np.arange(len(accel[::97]))))  # taps
+    options = ComplementaryOptions(time_constant=1.0)
+    estimate = OptionComplementaryFilter.batch(t, np.zeros((n, 3)), accel, options)
+    _, loop = per_sample(OptionComplementaryFilter, options, t, np.zeros((n, 3)), accel)
+    np.testing.assert_allclose(loop, estimate, rtol=0, atol=1e-12)
+    error = np.angle(np.exp(1j * (estimate[400:] - angle)))
+    assert np.max(np.abs(error)) < math.radians(5.0)

@@ -11,12 +11,17 @@ lab's filter exactly (constant α). Each option has its own switch:
 * ``saturation``: on a sample with a gyro axis at its full scale (Task 7) the clipped rate
   is not integrated: θc(k) = θa(k).
 
-The recursion is linear with coefficients from the data only, so the batch is an exact
-banded solve (:func:`minseg_tilt.core.kalman.linear_recursion`).
+θa enters through the wrapped innovation: it is taken on the branch within ±pi of the
+prediction θc(k−1) + dt·(ω(k) − b), so a tap that flips θa across ±pi costs nothing (the
+lab's filter counts turns between consecutive θa and can slip a turn there). The recursion
+is linear with coefficients from the data only; the batch solves it exactly as a banded
+system (:func:`minseg_tilt.core.kalman.linear_recursion`), checks every sample's branch
+against its prediction and re-solves from the first sample on the wrong branch.
 """
 
 from collections.abc import Sequence
 import dataclasses
+import math
 
 from minseg_tilt.core.estimators import _TiltEstimator, accel_angle, TWO_PI, wrap_angle
 from minseg_tilt.core.kalman import linear_recursion, MPU6050_GYRO_FULL_SCALE
@@ -24,6 +29,8 @@ from minseg_tilt.core.kalman import SATURATION_FRACTION
 from minseg_tilt.core.scaling import STANDARD_GRAVITY
 from minseg_tilt.core.timing import classify_steps, is_finite, Step
 import numpy as np
+
+_BLOCK = 2048  # samples solved at once before their branches are checked
 
 OPTION_RANGES = {
     'gyro_bias': (-35.0, 35.0),            # rad/s
@@ -94,8 +101,6 @@ class OptionComplementaryFilter(_TiltEstimator):
         """Restart the filter: the next sample seeds it with its θa."""
         super().reset()
         self._angle = 0.0
-        self._previous_theta_a = None
-        self._turns = 0
 
     def update(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> float | None:
         """Filter one sample (gyro rad/s, accel m/s², x y z); return θc (rad) or None."""
@@ -110,13 +115,11 @@ class OptionComplementaryFilter(_TiltEstimator):
         kind, dt = step
         o = self.params
         theta_a = accel_angle(accel[1], accel[2], o.accel_bias_y, o.accel_bias_z)
-        if self._previous_theta_a is not None:
-            self._turns += round((self._previous_theta_a - theta_a) / TWO_PI)
-        self._previous_theta_a = theta_a
-        theta_a += TWO_PI * self._turns
         alpha = float(blend(np.array([kind]), np.array([dt]), np.array([gyro], dtype=float),
                             np.array([accel], dtype=float), o)[0])
-        drive = (1.0 - alpha) * theta_a + alpha * (dt * (gyro[0] - o.gyro_bias))
+        increment = dt * (gyro[0] - o.gyro_bias)
+        turns = 0.0 if kind != Step.OK else _turns(theta_a, self._angle + increment)
+        drive = (1.0 - alpha) * (theta_a + TWO_PI * turns) + alpha * increment
         self._angle = alpha * self._angle + drive
         return wrap_angle(self._angle)
 
@@ -138,11 +141,39 @@ class OptionComplementaryFilter(_TiltEstimator):
         kept = used[kept_mask]
         steps, dt = steps[kept_mask], dt[kept_mask]
         theta_a = np.arctan2(accel[kept, 1] - o.accel_bias_y, accel[kept, 2] - o.accel_bias_z)
+        alpha = blend(steps, dt, gyro[kept], accel[kept], o)
+        increment = dt * (gyro[kept, 0] - o.gyro_bias)
+        seed = steps != Step.OK
+        # first guess of the branches: whole turns between consecutive θa, none on a seed
         turns = np.zeros(len(theta_a))
         turns[1:] = np.cumsum(np.round((theta_a[:-1] - theta_a[1:]) / TWO_PI))
-        theta_a = theta_a + TWO_PI * turns
-        alpha = blend(steps, dt, gyro[kept], accel[kept], o)
-        drive = (1.0 - alpha) * theta_a + alpha * (dt * (gyro[kept, 0] - o.gyro_bias))
-        angle = linear_recursion(alpha[:, None, None], drive[:, None])[:, 0]
+        turns = np.where(seed, 0.0, turns - np.maximum.accumulate(np.where(seed, turns, -np.inf)))
+        angle = np.empty(len(theta_a))
+        start, count = 0, len(theta_a)
+        while start < count:
+            stop = min(start + _BLOCK, count)
+            drive = (1.0 - alpha[start:stop]) * (theta_a[start:stop] + TWO_PI * turns[start:stop])
+            drive += alpha[start:stop] * increment[start:stop]
+            if start > 0:
+                drive[0] += alpha[start] * angle[start - 1]
+            angle[start:stop] = linear_recursion(alpha[start:stop, None, None],
+                                                 drive[:, None])[:, 0]
+            previous = angle[start - 1:stop - 1] if start > 0 else np.r_[0.0, angle[:stop - 1]]
+            needed = _turns(theta_a[start:stop], previous + increment[start:stop])
+            wrong = np.flatnonzero(~seed[start:stop] & (needed != turns[start:stop]))
+            if not len(wrong):
+                start = stop
+                continue
+            # the rest of the turns were counted from the wrong branch: shift them up to the
+            # next seed, and solve again from the first wrong sample
+            start += wrong[0]
+            later_seeds = np.flatnonzero(seed[start:])
+            end = start + later_seeds[0] if len(later_seeds) else count
+            turns[start:end] += needed[wrong[0]] - turns[start]
         out[kept] = wrap_angle(angle)
         return out
+
+
+def _turns(theta_a, predicted):
+    """Return the whole turns that put θa within [−pi, pi) of the prediction (rad)."""
+    return -np.floor((theta_a - predicted + math.pi) / TWO_PI)
