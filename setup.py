@@ -32,6 +32,7 @@ setup(
             'sim = minseg_tilt.sim:main',
             'calibrate = minseg_tilt.calibrate:main',
             'record = minseg_tilt.record:main',
+            'analyze = minseg_tilt.analyze:main',
             'pipeline = minseg_tilt.pipeline:main',
         ],
     },

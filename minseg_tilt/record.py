@@ -93,6 +93,7 @@ class BagWriter:
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._connections: dict[str, object] = {}
         self.counts: dict[str, int] = {}
+        self.data_bytes = 0  # serialized message bytes written
         self.error: BaseException | None = None
         self.closed = False
         opened = threading.Event()
@@ -143,11 +144,8 @@ class BagWriter:
         def write() -> None:
             self._writer.write(self._connections[topic], stamp_ns, data)
             self.counts[topic] += 1
+            self.data_bytes += len(data)
         self._queue.put(write)
-
-    def size(self) -> int:
-        """Return the bytes on disk so far."""
-        return sum(f.stat().st_size for f in self.path.iterdir() if f.is_file())
 
     def close(self) -> None:
         """Write what is queued, finish the storage and metadata; later writes are dropped."""
@@ -196,9 +194,14 @@ class RecordNode(Node):
 
 
 def progress_line(bag: BagWriter, elapsed: float) -> str:
-    """Return the one-line progress: messages per topic, bag size (MiB), time (s)."""
+    """Return the one-line progress: time (s), message data written (MiB), count per topic."""
     counts = ', '.join(f'{topic} {count}' for topic, count in bag.counts.items()) or 'waiting'
-    return f'{elapsed:7.1f} s  {bag.size() / 2 ** 20:7.2f} MiB  {counts}'
+    return f'{elapsed:7.1f} s  {bag.data_bytes / 2 ** 20:7.2f} MiB  {counts}'
+
+
+def disk_size(path: pathlib.Path) -> int:
+    """Return the bytes of the files in a bag folder."""
+    return sum(f.stat().st_size for f in path.iterdir() if f.is_file())
 
 
 def default_bag_name() -> str:
@@ -255,8 +258,9 @@ def main(args: list[str] | None = None) -> None:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-    summary = progress_line(bag, time.monotonic() - start)
-    print(f'\rrecord: closed {path}: {summary.strip()}', file=sys.stderr)
+    summary = progress_line(bag, time.monotonic() - start).strip()
+    print(f'\rrecord: closed {path} ({disk_size(path) / 2 ** 20:.2f} MiB on disk): {summary}',
+          file=sys.stderr)
     if node.pending:
         print('record: no publisher seen for ' + ', '.join(node.pending), file=sys.stderr)
     for problem in node.problems:

@@ -1,0 +1,233 @@
+"""``analyze``: the lab's measurements from bags and CSVs, replay = live, clear input errors."""
+
+import json
+import math
+import pathlib
+import shutil
+
+from live_session import ALPHA, GYRO_BIAS, record_live_session
+from matplotlib import image
+from minseg_tilt.analyze import align_by_order, main, parse_arguments, run
+from minseg_tilt.core.analysis import analyze, ESTIMATORS, make_params, SessionData
+from minseg_tilt.core.estimators import EstimatorParams
+from minseg_tilt.core.recordings import load_recording
+from minseg_tilt.core.simulation import lab_session, SensorModel, simulate
+from minseg_tilt.record import BagWriter
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+RATE = 100.0
+MODEL = SensorModel()
+DEG = math.pi / 180.0
+
+
+def lab_data(seconds: float = 60.0) -> SessionData:
+    recording = simulate(lab_session(), RATE)
+    n = int(seconds * RATE)
+    return SessionData('sim', recording.t[:n], recording.gyro[:n], recording.accel[:n],
+                       recording.truth[:n])
+
+
+def imu_message(t: float, gyro, accel) -> Imu:
+    msg = Imu()
+    msg.header.stamp.sec = int(t)
+    msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
+    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = map(float, gyro)
+    a = msg.linear_acceleration
+    a.x, a.y, a.z = map(float, accel)
+    return msg
+
+
+def write_bag(path: pathlib.Path, storage: str, data: SessionData, topics=('imu', 'truth'),
+              start: float = 1000.0) -> None:
+    """Write simulated samples as a bag, the truth received right after each sample."""
+    bag = BagWriter(path, storage)
+    if 'imu' in topics:
+        bag.add_topic('/imu/data_raw', 'sensor_msgs/msg/Imu')
+    bag.add_topic('/tilt/truth', 'std_msgs/msg/Float64')
+    for k, t in enumerate(data.t):
+        stamp_ns = int((start + t) * 1e9)
+        if 'imu' in topics:
+            bag.write('/imu/data_raw', stamp_ns, serialize_message(
+                imu_message(start + t, data.gyro[k], data.accel[k])))
+        bag.write('/tilt/truth', stamp_ns + 20_000, serialize_message(
+            Float64(data=float(data.truth[k]))))
+    bag.close()
+
+
+def analyse(*args: str) -> tuple[int, str]:
+    lines = []
+
+    class Out:
+        def write(self, text):
+            lines.append(text)
+
+        def flush(self):
+            pass
+    code = run(parse_arguments(list(args)), Out())
+    return code, ''.join(lines)
+
+
+def assert_real_png(path: pathlib.Path) -> None:
+    assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert path.stat().st_size > 10_000
+    pixels = image.imread(path)
+    assert pixels.shape[0] > 300 and pixels.shape[1] > 500
+    assert pixels[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_the_lab_session_gives_the_simulated_bias_offsets_and_drift():
+    result = analyze(lab_data(), {'gyro': EstimatorParams(gyro_bias=0.005)})
+    bias = MODEL.gyro_bias[0]
+    assert abs(result.still.gyro_bias[0] - bias) * MODEL.gyro_scale < 1.0  # counts
+    assert abs(result.still.gyro_noise[0] - MODEL.gyro_noise_std(RATE, with_quantisation=True)
+               ) < 0.1 * MODEL.gyro_noise_std(RATE)
+    offset_y, offset_z, flat_parts = result.offsets
+    assert flat_parts == 2
+    assert abs(offset_y * MODEL.accel_scale - 120.0) < 3.0
+    assert abs(offset_z * MODEL.accel_scale + 200.0) < 3.0
+    # Task 5: 70 counts = 0.534 deg/s, so 1 deg in 1.87 s; 1 deg / (bias - 0.005) with 0.005
+    assert result.drift.time_to_1deg == pytest.approx(DEG / bias, rel=0.02)
+    assert result.drift.measured_time == pytest.approx(DEG / bias, rel=0.1)
+    assert result.drift.residual_time == pytest.approx(DEG / (bias - 0.005), rel=0.05)
+
+
+def test_the_alpha_sweep_scores_each_alpha_and_names_the_best():
+    data = lab_data(40.0)
+    result = analyze(data, {'complementary': EstimatorParams()}, [0.5, 0.9, 0.98])
+    assert [p.alpha for p in result.sweep] == [0.5, 0.9, 0.98]
+    assert result.best.rms_deg == min(p.rms_deg for p in result.sweep)
+    assert result.sweep[1].time_constant == pytest.approx(0.9 * 0.01 / 0.1)
+    assert result.sweep[2].rms_deg == pytest.approx(result.rms_deg['complementary'])
+
+
+def test_align_by_order_survives_jitter_and_a_lost_message():
+    reference = np.arange(200) * 10_000_000
+    jitter = np.where(np.arange(200) % 3 == 0, 7_000_000, 1_000_000)
+    times = reference + jitter
+    values = np.arange(200, dtype=float)
+    np.testing.assert_array_equal(align_by_order(reference, times, values), values)
+    lost = np.delete(np.arange(200), 120)
+    aligned = align_by_order(reference, times[lost], values[lost])
+    # a lost message shifts the offset after it; the running median may blank a few samples
+    # around the loss, but never matches a sample to another's value
+    finite = np.isfinite(aligned)
+    np.testing.assert_array_equal(aligned[finite], np.arange(200)[finite])
+    assert finite.sum() >= 190
+
+
+def test_a_bag_of_simulated_samples_reproduces_the_estimates_and_the_truth(tmp_path):
+    data = lab_data(15.0)
+    write_bag(tmp_path / 'bag', 'sqlite3', data)
+    code, text = analyse(str(tmp_path / 'bag'), '--out', str(tmp_path / 'out'), '--json',
+                         '--no-plots')
+    report = json.loads(text)
+    assert code == 0
+    assert report['samples'] == len(data.t)
+    aligned = load_recording(tmp_path / 'out' / 'aligned.csv')
+    np.testing.assert_array_equal(aligned.truth, data.truth)
+    expected = ESTIMATORS['complementary'][0].batch(
+        data.t + 1000.0, data.gyro, data.accel, EstimatorParams())
+    np.testing.assert_allclose(aligned.columns['complementary_rad'], expected, atol=1e-7)
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_analyze_reproduces_a_live_session_and_finds_the_bias(ros, tmp_path, storage):
+    record_live_session(ros, tmp_path / 'bag', storage)
+    out = tmp_path / 'out'
+    code, text = analyse(str(tmp_path / 'bag'), '--out', str(out), '--json',
+                         '-p', f'gyro_bias:={GYRO_BIAS}', '-p', f'alpha:={ALPHA}',
+                         '--alpha', '0.5,0.9,0.98')
+    assert code == 0
+    report = json.loads(text)
+    for name in ('gyro', 'accel', 'complementary'):
+        agreement = report['recorded_vs_replayed'][name]
+        assert agreement['matches'], (name, agreement)
+        assert agreement['late_samples'] == 0
+        assert agreement['max_difference_rad'] < 1e-9
+    assert report['parameters']['complementary']['alpha'] == ALPHA
+    assert report['parameters']['gyro']['gyro_bias'] == GYRO_BIAS
+    rows = {row['quantity']: row for row in report['measurements']}
+    # the sim's 70 counts of bias, found to the noise of ~200 still samples
+    assert abs(rows['gyro bias x']['counts'] - 70.0) < 2.0
+    assert rows['gyro bias x']['unit'] == 'rad/s'
+    drift_rate = rows['gyro drift rate (no bias compensation)']
+    assert drift_rate['value'] == pytest.approx(math.degrees(MODEL.gyro_bias[0]), rel=0.03)
+    assert drift_rate['unit'] == 'deg/s'
+    residual = rows[f'time to drift 1 deg with gyro_bias {GYRO_BIAS:.6g} rad/s']['value']
+    assert residual == pytest.approx(DEG / (MODEL.gyro_bias[0] - GYRO_BIAS), rel=0.05)
+    assert report['best_alpha'] in (0.5, 0.9, 0.98)
+    assert set(report['rms_error_deg']) >= {'gyro', 'accel', 'complementary'}
+    assert all(math.isfinite(v) for v in report['rms_error_deg'].values())
+    plots = [pathlib.Path(p) for p in report['outputs']['plots']]
+    assert [p.name for p in plots] == ['estimates.png', 'errors.png', 'alpha_sweep.png']
+    for plot in plots:
+        assert_real_png(plot)
+    aligned = load_recording(out / 'aligned.csv')
+    recorded = aligned.columns['recorded_complementary_rad']
+    np.testing.assert_allclose(recorded, aligned.columns['complementary_rad'], atol=1e-9)
+    # the aligned CSV is itself a recording the --csv path reads
+    code, text = analyse('--csv', str(out / 'aligned.csv'), '--out', str(tmp_path / 'again'),
+                         '-p', f'gyro_bias:={GYRO_BIAS}', '-p', f'alpha:={ALPHA}')
+    assert code == 0
+    assert 'gyro bias x' in text and 'RMS error complementary (replayed)' in text
+
+
+def test_the_params_file_gives_each_estimator_its_section(tmp_path):
+    data = lab_data(12.0)
+    write_bag(tmp_path / 'bag', 'mcap', data)
+    code, text = analyse(str(tmp_path / 'bag'), '--out', str(tmp_path / 'out'), '--json',
+                         '--no-plots', '--params-file', str(ROOT / 'config' / 'minseg_tilt.yaml'))
+    report = json.loads(text)
+    assert report['parameters']['complementary']['alpha'] == 0.9
+    assert report['parameters']['gyro']['gyro_bias'] == pytest.approx(70 / 131.072 * DEG)
+    assert report['parameters']['kalman'] == vars(
+        make_params('kalman', {'gyro_bias': 70 / 131.072 * DEG}))
+    assert 'minseg_tilt.yaml' in report['parameters_from']
+
+
+def failure(capsys, *args: str) -> str:
+    with pytest.raises(SystemExit) as exit_info:
+        main(list(args))
+    assert exit_info.value.code == 1
+    stderr = capsys.readouterr().err
+    assert 'Traceback' not in stderr
+    return stderr
+
+
+def test_a_bag_without_imu_names_the_missing_topic(tmp_path, capsys):
+    write_bag(tmp_path / 'bag', 'mcap', lab_data(1.0), topics=('truth',))
+    message = failure(capsys, str(tmp_path / 'bag'), '--out', str(tmp_path / 'out'))
+    assert 'no /imu/data_raw topic' in message and '/tilt/truth (std_msgs/msg/Float64)' in message
+
+
+@pytest.mark.parametrize('storage,suffix', [('mcap', '.mcap'), ('sqlite3', '.db3')])
+def test_a_truncated_bag_is_reported_as_truncated(tmp_path, capsys, storage, suffix):
+    write_bag(tmp_path / 'bag', storage, lab_data(5.0))
+    storage_file = next((tmp_path / 'bag').glob('*' + suffix))
+    content = storage_file.read_bytes()
+    storage_file.write_bytes(content[:len(content) // 2])
+    message = failure(capsys, str(tmp_path / 'bag'), '--out', str(tmp_path / 'out'))
+    assert 'truncated or corrupt' in message
+
+
+def test_things_that_are_not_bags_say_so(tmp_path, capsys):
+    (tmp_path / 'notes.txt').write_text('not a bag\n')
+    (tmp_path / 'empty').mkdir()
+    assert 'not a rosbag2' in failure(capsys, str(tmp_path / 'notes.txt'))
+    assert 'not a rosbag2' in failure(capsys, str(tmp_path / 'empty'))
+    assert 'no such file or folder' in failure(capsys, str(tmp_path / 'missing'))
+    bag = tmp_path / 'bag'
+    write_bag(bag, 'mcap', lab_data(1.0))
+    (bag / 'metadata.yaml').unlink()
+    assert 'not a rosbag2' in failure(capsys, str(bag))
+    shutil.rmtree(bag)
+
+
+def test_a_csv_that_is_not_a_recording_says_what_is_missing(tmp_path, capsys):
+    (tmp_path / 'bad.csv').write_text('t_s,gx_rad_s\n0.0,0.1\n')
+    assert 'missing columns' in failure(capsys, '--csv', str(tmp_path / 'bad.csv'))
