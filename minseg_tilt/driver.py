@@ -2,6 +2,8 @@
 
 import dataclasses
 import math
+import os
+import select
 import threading
 import time
 
@@ -15,6 +17,7 @@ from minseg_tilt.diagnostics import (CRC_FAILURE_FRACTION, DiagnosticsPublisher,
                                      RATE_TOLERANCE, WARN)
 from minseg_tilt.parameters import check, declare_all, Spec
 from minseg_tilt.spin import main_for
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -24,6 +27,7 @@ import serial
 
 PROTOCOLS = ('auto', 'binary', 'csv', 'i2cdevlib')
 READ_TIMEOUT = 0.05  # s; how long a read waits, and so how soon a stop or reopen is seen
+READ_SIZE = 4096  # bytes taken per read at most
 
 SPECS = (
     Spec('port', '/dev/ttyACM0', 'Serial device of the MinSeg (a symlink is fine)'),
@@ -50,33 +54,66 @@ SPECS = (
 REOPEN_ON = {'port', 'baud', 'protocol'}
 
 
+def read_available(port: serial.Serial) -> bytes:
+    """
+    Return what the port has, waiting up to READ_TIMEOUT s for the first byte.
+
+    One select and one read per wake-up: a frame that arrives whole is read whole (pyserial's
+    ``read(1)`` then ``read(in_waiting)`` takes two rounds). A port that reports data but
+    reads none has gone (a pulled cable): that raises SerialException.
+    """
+    ready, _, _ = select.select([port.fileno()], [], [], READ_TIMEOUT)
+    if not ready:
+        return b''
+    data = os.read(port.fileno(), READ_SIZE)
+    if not data:
+        raise serial.SerialException('device reports readiness to read but returned no data '
+                                     '(device disconnected?)')
+    return data
+
+
 class Conversion:
-    """Raw counts to body-frame SI values, from the driver's parameters."""
+    """
+    Raw counts to body-frame SI values, from the driver's parameters.
+
+    The axis remap is a signed permutation, so each body component is one sensor count
+    times a signed scale: no matrix product per sample. One Imu message is kept and
+    refilled by :meth:`message` (publish serialises it at once), which saves building a
+    message and its covariance arrays for every sample.
+    """
 
     def __init__(self, values: dict) -> None:
-        self.rad_s_per_count = 1.0 / gyro_counts_per_rad_s(values['gyro_full_scale_dps'])
-        self.m_s2_per_count = 1.0 / accel_counts_per_m_s2(values['accel_full_scale_g'])
-        self.remap = AxisRemap.parse(values['axis_remap'])
-        self.frame_id = values['frame_id']
+        rad_s_per_count = 1.0 / gyro_counts_per_rad_s(values['gyro_full_scale_dps'])
+        m_s2_per_count = 1.0 / accel_counts_per_m_s2(values['accel_full_scale_g'])
+        matrix = AxisRemap.parse(values['axis_remap']).matrix
+        axes = [int(np.flatnonzero(row)[0]) for row in matrix]
+        signs = [float(row[axis]) for row, axis in zip(matrix, axes)]
+        self.gyro_terms = tuple((axis, sign * rad_s_per_count)
+                                for axis, sign in zip(axes, signs))
+        self.accel_terms = tuple((axis, sign * m_s2_per_count)
+                                 for axis, sign in zip(axes, signs))
         gyro_var = values['angular_velocity_stddev'] ** 2
         accel_var = values['linear_acceleration_stddev'] ** 2
-        self.gyro_covariance = [gyro_var, 0.0, 0.0, 0.0, gyro_var, 0.0, 0.0, 0.0, gyro_var]
-        self.accel_covariance = [accel_var, 0.0, 0.0, 0.0, accel_var, 0.0, 0.0, 0.0, accel_var]
+        msg = Imu()
+        msg.header.frame_id = values['frame_id']
+        msg.orientation_covariance[0] = -1.0  # REP 145: no orientation estimate
+        msg.angular_velocity_covariance = np.diag([gyro_var] * 3).ravel()
+        msg.linear_acceleration_covariance = np.diag([accel_var] * 3).ravel()
+        self._msg = msg
 
     def message(self, sample: RawSample, stamp: float) -> Imu:
-        """Return the Imu message for one sample stamped ``stamp`` (s)."""
-        msg = Imu()
-        msg.header.frame_id = self.frame_id
+        """Return the Imu message of one sample stamped ``stamp`` (s); valid until the next."""
+        msg = self._msg
         sec = math.floor(stamp)
         msg.header.stamp.sec = sec
         msg.header.stamp.nanosec = min(int((stamp - sec) * 1e9), 999_999_999)
-        msg.orientation_covariance[0] = -1.0  # REP 145: no orientation estimate
+        gyro, accel = sample.gyro, sample.accel
+        (gx, sx), (gy, sy), (gz, sz) = self.gyro_terms
         w = msg.angular_velocity
-        w.x, w.y, w.z = self.remap.apply([c * self.rad_s_per_count for c in sample.gyro])
+        w.x, w.y, w.z = gyro[gx] * sx, gyro[gy] * sy, gyro[gz] * sz
+        (ax, tx), (ay, ty), (az, tz) = self.accel_terms
         a = msg.linear_acceleration
-        a.x, a.y, a.z = self.remap.apply([c * self.m_s2_per_count for c in sample.accel])
-        msg.angular_velocity_covariance = self.gyro_covariance
-        msg.linear_acceleration_covariance = self.accel_covariance
+        a.x, a.y, a.z = accel[ax] * tx, accel[ay] * ty, accel[az] * tz
         return msg
 
 
@@ -155,7 +192,7 @@ class DriverNode(Node):
                     continue
                 reported = None
             try:
-                data = port.read(max(1, port.in_waiting))
+                data = read_available(port)
             except (serial.SerialException, OSError) as error:
                 self._lost(port, f'lost {port.port}: {error}')
                 port = None

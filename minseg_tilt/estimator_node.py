@@ -62,6 +62,7 @@ class EstimatorNode(Node):
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._publisher = self.create_publisher(Float64, topic, TILT_QOS)
+        self._output = Float64()  # refilled per sample: publish serialises it at once
         self.create_subscription(Imu, 'imu/data_raw', self._on_imu, IMU_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.diagnostics = DiagnosticsPublisher(self, self.diagnose)
@@ -93,7 +94,8 @@ class EstimatorNode(Node):
         angle = self.estimator.update(seconds(msg.header.stamp), (w.x, w.y, w.z), (a.x, a.y, a.z))
         if angle is not None:
             self.published += 1
-            self._publisher.publish(Float64(data=angle))
+            self._output.data = angle
+            self._publisher.publish(self._output)
 
     def _on_reset(self, request, response):
         self.estimator.reset()
