@@ -33,6 +33,7 @@ setup(
             'calibrate = minseg_tilt.calibrate:main',
             'record = minseg_tilt.record:main',
             'analyze = minseg_tilt.analyze:main',
+            'bode = minseg_tilt.bode:main',
             'pipeline = minseg_tilt.pipeline:main',
         ],
     },
