@@ -155,15 +155,16 @@ def estimator_params(options: argparse.Namespace) -> tuple[dict, str]:
     """Return each estimator's parameters and a phrase saying where they came from."""
     values = {name: {} for name in ESTIMATORS}
     sources = []
-    if options.params_file:
+    for params_file in options.params_file:
         try:
-            document = yaml.safe_load(pathlib.Path(options.params_file).read_text()) or {}
+            document = yaml.safe_load(pathlib.Path(params_file).read_text()) or {}
         except (OSError, yaml.YAMLError) as error:
-            raise InputError(f'{options.params_file}: cannot read the params file: {error}')
+            raise InputError(f'{params_file}: cannot read the params file: {error}')
         if not isinstance(document, dict):
-            raise InputError(f'{options.params_file}: not a ROS params file')
-        values = params_from_ros_yaml(document)
-        sources.append(f'--params-file {options.params_file}')
+            raise InputError(f'{params_file}: not a ROS params file')
+        for name, section in params_from_ros_yaml(document).items():
+            values[name].update(section)  # a later file overrides, as ROS applies them
+        sources.append(f'--params-file {params_file}')
     overrides = {}
     for item in options.param:
         name, sep, text = item.partition(':=')
@@ -387,8 +388,9 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
         '(mcap or sqlite3) or a recording CSV.')
     parser.add_argument('bag', nargs='?', help='rosbag2 folder (or .mcap / .db3 file)')
     parser.add_argument('--csv', metavar='FILE', help='analyse a recording CSV instead')
-    parser.add_argument('--params-file', metavar='YAML',
-                        help='estimator parameters, as given to the nodes with --params-file')
+    parser.add_argument('--params-file', metavar='YAML', action='append', default=[],
+                        help='estimator parameters, as given to the nodes with --params-file '
+                        '(repeatable; a later file overrides an earlier one)')
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                         help='set an estimator parameter for the replay (after the file)')
     parser.add_argument('--alpha', type=parse_alphas, default=list(DEFAULT_ALPHAS),

@@ -231,3 +231,18 @@ def test_things_that_are_not_bags_say_so(tmp_path, capsys):
 def test_a_csv_that_is_not_a_recording_says_what_is_missing(tmp_path, capsys):
     (tmp_path / 'bad.csv').write_text('t_s,gx_rad_s\n0.0,0.1\n')
     assert 'missing columns' in failure(capsys, '--csv', str(tmp_path / 'bad.csv'))
+
+
+def test_a_later_params_file_overrides_an_earlier_one(tmp_path):
+    data = lab_data(3.0)
+    write_bag(tmp_path / 'bag', 'mcap', data)
+    calibration = tmp_path / 'calibration.yaml'
+    calibration.write_text('/**:\n  ros__parameters:\n    gyro_bias: 0.0091\n'
+                           '    accel_bias_y: 0.14\n')
+    code, text = analyse(str(tmp_path / 'bag'), '--out', str(tmp_path / 'out'), '--json',
+                         '--no-plots', '--params-file', str(ROOT / 'config' / 'minseg_tilt.yaml'),
+                         '--params-file', str(calibration), '-p', 'accel_bias_y:=0.15')
+    parameters = json.loads(text)['parameters']
+    assert parameters['complementary']['alpha'] == 0.9
+    assert parameters['complementary']['gyro_bias'] == 0.0091
+    assert parameters['accel']['accel_bias_y'] == 0.15
