@@ -1,6 +1,7 @@
 """Shared plumbing of the estimator nodes: imu/data_raw in, one tilt angle out."""
 
 import dataclasses
+import struct
 import time
 
 from minseg_tilt.core.estimators import EstimatorParams, PARAMETER_RANGES
@@ -9,6 +10,7 @@ from minseg_tilt.parameters import check, declare_all, Spec
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -41,6 +43,36 @@ def seconds(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+# sensor_msgs/Imu in plain CDR (what Fast DDS sends): a 4-byte encapsulation header, the
+# stamp (int32 sec, uint32 nanosec), frame_id (uint32 length with the NUL, then the bytes),
+# then, 8-byte aligned from the end of the header, the quaternion (4 doubles), its
+# covariance (9), angular_velocity (3), its covariance (9) and linear_acceleration (3).
+_CDR_BYTE_ORDER = {b'\x00\x01': '<', b'\x00\x00': '>'}  # CDR_LE, CDR_BE
+_ANGULAR_VELOCITY = (4 + 9) * 8  # bytes after the alignment point
+_LINEAR_ACCELERATION = _ANGULAR_VELOCITY + (3 + 9) * 8
+_STAMP = {order: struct.Struct(order + 'iII') for order in '<>'}
+_VECTOR = {order: struct.Struct(order + '3d') for order in '<>'}
+
+
+def imu_sample(data: bytes) -> tuple[float, tuple, tuple]:
+    """
+    Return the stamp (s), angular velocity (rad/s) and acceleration (m/s²) of a serialized Imu.
+
+    Reads only those fields from the CDR bytes, several times faster than building the
+    whole message with its three covariance arrays; another encoding is deserialized.
+    """
+    order = _CDR_BYTE_ORDER.get(bytes(data[:2]))
+    if order is None:
+        msg = deserialize_message(data, Imu)
+        w, a = msg.angular_velocity, msg.linear_acceleration
+        return seconds(msg.header.stamp), (w.x, w.y, w.z), (a.x, a.y, a.z)
+    sec, nanosec, id_length = _STAMP[order].unpack_from(data, 4)
+    aligned = 4 + (12 + id_length + 7) // 8 * 8
+    vector = _VECTOR[order]
+    return (sec + nanosec * 1e-9, vector.unpack_from(data, aligned + _ANGULAR_VELOCITY),
+            vector.unpack_from(data, aligned + _LINEAR_ACCELERATION))
+
+
 class EstimatorNode(Node):
     """
     Run one core estimator on every ``imu/data_raw`` sample and publish its tilt (rad).
@@ -57,13 +89,16 @@ class EstimatorNode(Node):
         values = declare_all(self, self._specs)
         self.estimator = estimator_class(self._params(values))
         self.received = 0
-        self.published = 0
         self._last_report = (time.monotonic(), 0, dataclasses.asdict(self.estimator.skipped))
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._publisher = self.create_publisher(Float64, topic, TILT_QOS)
         self._output = Float64()  # refilled per sample: publish serialises it at once
-        self.create_subscription(Imu, 'imu/data_raw', self._on_imu, IMU_QOS)
+        if type(self)._on_imu is EstimatorNode._on_imu:  # the fast path: no Imu built
+            self.create_subscription(Imu, 'imu/data_raw', self._on_serialized_imu, IMU_QOS,
+                                     raw=True)
+        else:  # a subclass that reads more of the message gets it whole
+            self.create_subscription(Imu, 'imu/data_raw', self._count_and_handle, IMU_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.diagnostics = DiagnosticsPublisher(self, self.diagnose)
 
@@ -88,12 +123,27 @@ class EstimatorNode(Node):
     def _apply_parameters(self, parameters) -> None:
         self.estimator.params = self._params(self._current_values())
 
-    def _on_imu(self, msg: Imu) -> None:
+    @property
+    def published(self) -> int:
+        """Return how many angles were published: every sample received and not skipped."""
+        return self.received - self.estimator.skipped.total
+
+    def _on_serialized_imu(self, data: bytes) -> None:
         self.received += 1
+        self._estimate(*imu_sample(data))
+
+    def _count_and_handle(self, msg: Imu) -> None:
+        self.received += 1
+        self._on_imu(msg)
+
+    def _on_imu(self, msg: Imu) -> None:
+        """Estimate from one message; a subclass may override it to read more fields."""
         w, a = msg.angular_velocity, msg.linear_acceleration
-        angle = self.estimator.update(seconds(msg.header.stamp), (w.x, w.y, w.z), (a.x, a.y, a.z))
+        self._estimate(seconds(msg.header.stamp), (w.x, w.y, w.z), (a.x, a.y, a.z))
+
+    def _estimate(self, t: float, gyro, accel) -> None:
+        angle = self.estimator.update(t, gyro, accel)
         if angle is not None:
-            self.published += 1
             self._output.data = angle
             self._publisher.publish(self._output)
 
