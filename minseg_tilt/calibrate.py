@@ -91,12 +91,21 @@ class CalibrateNode(Node):
         return t, gyro, accel
 
     def listen(self, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Collect samples for ``duration`` s (an executor spins this node) and return them."""
+        """
+        Collect samples for ``duration`` s from the first one and return them.
+
+        An executor on another thread spins this node. Waits up to ``duration`` s for the
+        first sample (the subscription matching the driver takes a moment).
+        """
         with self._lock:
             self._samples.clear()
         self.collecting = True
         try:
-            time.sleep(duration)
+            deadline = time.monotonic() + duration
+            while self.sample_count == 0 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if self.sample_count:
+                time.sleep(duration)
         finally:
             self.collecting = False
         return self.samples()
@@ -163,11 +172,12 @@ def report(calibration: Calibration, gyro_scale: float, accel_scale: float) -> s
     rate = (c.samples - 1) / c.duration if c.duration > 0.0 else math.nan
     lines = [f'{c.samples} samples over {c.duration:.2f} s ({rate:.1f} Hz), '
              f'tilt {math.degrees(c.tilt):+.2f} deg',
-             f'{"":16}{"mean":>22}{"":12}{"noise (1 sigma)":>28}']
+             f'{"":17}{"mean":>16}{"":19}{"noise (1 sigma)":>18}']
     for k, axis in enumerate('xyz'):
         lines.append(
-            f'gyro {axis}{"":10}{c.gyro_bias[k]:+14.6f} rad/s{c.gyro_bias[k] * gyro_scale:+10.1f}'
-            f' counts{c.gyro_noise[k]:12.6f} rad/s{c.gyro_noise[k] * gyro_scale:8.2f} counts')
+            f'gyro {axis} bias{"":6}{c.gyro_bias[k]:+14.6f} rad/s'
+            f'{c.gyro_bias[k] * gyro_scale:+10.1f} counts{c.gyro_noise[k]:12.6f} rad/s'
+            f'{c.gyro_noise[k] * gyro_scale:8.2f} counts')
     for k, axis in enumerate('xyz'):
         lines.append(
             f'accel {axis} offset{"":3}{c.accel_offset[k]:+14.6f} m/s2 '
