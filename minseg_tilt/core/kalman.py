@@ -13,8 +13,8 @@ Model, per sample of spacing dt (s):
   of a/g over a zero-mean vibration or push is the up direction, that of a/|a| is not);
 * correction: u = u⁻ + g₁·e and b = b + g₂·(ū × e), e = â − u⁻.
 
-ū is a reference up direction from a first, bias-free stage (the same propagation with a
-scalar Kalman gain): it linearises the bias term, so both stages are linear recursions with
+ū is a reference up direction from a first, bias-free stage (the same propagation of the
+raw rate with a scalar Kalman gain): it linearises the bias term, so both stages are linear recursions with
 coefficients that depend on the data only. That makes the batch an exact banded triangular
 solve (LAPACK dtbtrs) instead of a Python loop, and lets the per-sample filter give the same
 numbers. The bias component along ū does not change the tilt and is never corrected.
@@ -192,9 +192,12 @@ def linear_recursion(m: np.ndarray, c: np.ndarray) -> np.ndarray:
         return np.zeros((0, n))
     band = np.zeros((2 * n, count * n), order='F')
     # band[n + i − j, n·(k−1) + j] = −m(k)[i, j]; band's memory is a C array [k − 1, j, n + i − j]
+    # whose entries [k − 1, j, n − j + i] are seen as [k − 1, j, i] through a skewed view
     rows = band.T.reshape(count, n, 2 * n)
-    for j in range(n):
-        rows[:-1, j, n - j:2 * n - j] = -m[1:, :, j]
+    step_k, step_j, step_d = rows.strides
+    skewed = np.lib.stride_tricks.as_strided(rows[:, 0, n:], shape=(count, n, n),
+                                             strides=(step_k, step_j - step_d, step_d))
+    np.negative(m[1:].transpose(0, 2, 1), out=skewed[:-1])
     x, info = lapack.dtbtrs(band, c.reshape(-1, 1), uplo='L', diag='U', overwrite_b=1)
     if info != 0:
         raise np.linalg.LinAlgError(f'dtbtrs failed with info={info}')
@@ -228,30 +231,45 @@ def _saturated(gyro: np.ndarray, p: KalmanParams) -> np.ndarray:
     return np.any(np.abs(gyro) >= p.gyro_full_scale * SATURATION_FRACTION, axis=1)
 
 
-def _coefficients(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray, direction: np.ndarray,
-                  power: np.ndarray, count: np.ndarray, p: KalmanParams,
-                  reference: np.ndarray | None = None):
-    """Return the recursions' (m, c): the reference stage's, or the main stage's given ū."""
+def _inputs(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray, power: np.ndarray,
+            count: np.ndarray, p: KalmanParams) -> tuple[Gains, np.ndarray]:
+    """Return the gains and the gyro rotations exp(−[ω·dt]×) (zero on seeds) of both stages."""
     g = gains(dt, power, _saturated(gyro, p), count, p)
-    ok = (steps == Step.OK)[:, None, None]
-    rate = gyro - np.array([p.gyro_bias, 0.0, 0.0]) if reference is None else gyro
-    rotation = rotations(-rate * dt[:, None])
-    if reference is None:
-        k = np.where(steps == Step.OK, g.reference, 1.0)
-        return (1.0 - k)[:, None, None] * rotation * ok, k[:, None] * direction
+    rotation = rotations(-gyro * dt[:, None])
+    rotation[steps != Step.OK] = 0.0
+    return g, rotation
+
+
+def _reference_coefficients(steps: np.ndarray, g: Gains, rotation: np.ndarray,
+                            direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (m, c) of the bias-free stage v(k) = (1 − k)·A·v(k−1) + k·â."""
+    k = np.where(steps == Step.OK, g.reference, 1.0)
+    return (1.0 - k)[:, None, None] * rotation, k[:, None] * direction
+
+
+def _main_coefficients(steps: np.ndarray, dt: np.ndarray, g: Gains, rotation: np.ndarray,
+                       direction: np.ndarray,
+                       reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (m, c) of the state (u, b) given the reference up direction ū."""
     n = len(dt)
     g1 = np.where(steps == Step.OK, g.angle, 1.0)[:, None, None]
     g2 = np.where(steps == Step.OK, g.bias, 0.0)[:, None, None]
     ref = reference / np.sqrt(np.einsum('ij,ij->i', reference, reference))[:, None]
-    cross = _skew(ref)
-    m = np.zeros((n, 6, 6))
-    m[:, :3, :3] = (1.0 - g1) * rotation * ok
-    m[:, :3, 3:] = -(1.0 - g1) * dt[:, None, None] * cross
-    # [ū]×·A column by column, and [ū]×² = ūūᵀ − I for the unit ū
-    m[:, 3:, :3] = -g2 * np.cross(ref[:, None, :], rotation.transpose(0, 2, 1)).transpose(
-        0, 2, 1) * ok
-    m[:, 3:, 3:] = np.eye(3) + g2 * dt[:, None, None] * (
-        ref[:, :, None] * ref[:, None, :] - np.eye(3))
+    rx, ry, rz = (ref[:, i, None] for i in range(3))
+    a0, a1, a2 = rotation[:, 0], rotation[:, 1], rotation[:, 2]
+    m = np.empty((n, 6, 6))
+    np.multiply(1.0 - g1, rotation, out=m[:, :3, :3])
+    m[:, :3, 3:] = -((1.0 - g1) * dt[:, None, None]) * _skew(ref)
+    # −g₂·[ū]×·A, row by row: [ū]× A = (ū_y·A₂ − ū_z·A₁, ū_z·A₀ − ū_x·A₂, ū_x·A₁ − ū_y·A₀)
+    h = -g2[:, :, 0]
+    m[:, 3, :3] = h * (ry * a2 - rz * a1)
+    m[:, 4, :3] = h * (rz * a0 - rx * a2)
+    m[:, 5, :3] = h * (rx * a1 - ry * a0)
+    # I + g₂·dt·[ū]×², [ū]×² = ūūᵀ − I for the unit ū
+    np.multiply((g2 * dt[:, None, None]), ref[:, :, None] * ref[:, None, :], out=m[:, 3:, 3:])
+    diagonal = 1.0 - g2[:, 0, 0] * dt
+    for i in range(3, 6):
+        m[:, i, i] += diagonal
     c = np.empty((n, 6))
     c[:, :3] = g1[:, :, 0] * direction
     c[:, 3:] = g2[:, :, 0] * np.cross(ref, direction)
@@ -309,9 +327,10 @@ class TiltKalman(_TiltEstimator):
         power = np.array([self._power])
         self._count = 1 if kind != Step.OK else self._count + 1
         count = np.array([float(self._count)])
-        m, c = _coefficients(steps, dts, w, f, power, count, p)
+        g, rotation = _inputs(steps, dts, w, power, count, p)
+        m, c = _reference_coefficients(steps, g, rotation, f)
         self._reference = m[0] @ self._reference + c[0]
-        m, c = _coefficients(steps, dts, w, f, power, count, p, self._reference[None, :])
+        m, c = _main_coefficients(steps, dts, g, rotation, f, self._reference[None, :])
         self._state = m[0] @ self._state + c[0]
         return float(_tilt(self._state[None, :3])[0])
 
@@ -341,9 +360,9 @@ class TiltKalman(_TiltEstimator):
         f, excess2 = _measurements(accel[kept], p)
         power = linear_recursion(*_power_coefficients(steps, dt, excess2, p))[:, 0]
         count = counts(steps)
-        m, c = _coefficients(steps, dt, gyro[kept], f, power, count, p)
-        reference = linear_recursion(m, c)
-        m, c = _coefficients(steps, dt, gyro[kept], f, power, count, p, reference)
+        g, rotation = _inputs(steps, dt, gyro[kept], power, count, p)
+        reference = linear_recursion(*_reference_coefficients(steps, g, rotation, f))
+        m, c = _main_coefficients(steps, dt, g, rotation, f, reference)
         if len(c):
             c[0, 3] += p.gyro_bias  # x(0) = m(0)·x(−1) + c(0), x(−1) = (0, b₀)
         state = linear_recursion(m, c)
