@@ -182,9 +182,9 @@ def run_chain(deployment: str, rate: float, duration: float, work: pathlib.Path,
             codes = [n.stop() for n in nodes]
             sink.stop()
     arrivals = np.array(json.loads(out.read_text())['arrivals'], dtype=np.int64)
-    # The measurement starts after the pause: the last arrival gap of at least PAUSE / 2.
-    gaps = np.flatnonzero(np.diff(arrivals) > PAUSE / 2 * 1e9)
-    measured = arrivals[gaps[-1] + 1:] if len(gaps) else arrivals
+    # Warm-up frames went out at least PAUSE s before the first measured one: unless its
+    # latency exceeds PAUSE, every message that arrives after that write is a measured one.
+    measured = arrivals[arrivals >= writes[0]] if writes else arrivals[:0]
     sent = len(writes)
     lost = sent - len(measured)
     n = min(sent, len(measured))
