@@ -17,7 +17,8 @@ Model, per sample of spacing dt (s):
 raw rate with a scalar Kalman gain): it linearises the bias term, so both stages are linear
 recursions with coefficients that depend on the data only. That makes the batch an exact
 banded triangular solve (LAPACK dtbtrs) instead of a Python loop, and lets the per-sample
-filter give the same numbers. The bias component along ū does not change the tilt and is never corrected.
+filter give the same numbers. The bias component along ū does not change the tilt and is
+never corrected.
 
 Gains are the steady-state Kalman gains of the per-axis angle-and-bias model, evaluated per
 sample from the physical noise figures (continuous-time power spectral densities):
