@@ -266,6 +266,11 @@ def table_text(result: Analysis, rows: list[Row], params_from: str) -> str:
         lines.append(f'recorded tilt/{name} vs replay: {verdict} ({a.recorded} recorded, '
                      f'{a.replayed} replayed, largest difference {a.max_difference:.3g} rad'
                      f'{late})')
+    if any(not a.matches for a in result.agreements.values()):
+        lines.append('a recorded estimate differs from its replay when the parameters differ '
+                     "(give the nodes' --params-file / -p values) or when a node carried "
+                     'state from before the recording (the gyro integral, the Kalman filter): '
+                     'start or ~/reset the estimators before recording')
     best = result.best
     if best is not None:
         lines.append(f'best alpha: {best.alpha:g} ({best.rms_deg:.3f} deg RMS, '
