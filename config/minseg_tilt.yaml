@@ -20,7 +20,7 @@ complementary_estimator:
 
 kalman_estimator:
   ros__parameters:
-    # Datasheet and physics, not tuned to any recording (bench/README-accuracy.md says how).
+    # Datasheet values and physics; bench/README-accuracy.md says how each was chosen.
     gyro_noise_density: 8.726646259971648e-05   # rad/s/sqrt(Hz) = 0.005 deg/s/sqrt(Hz)
     gyro_bias_walk: 1.0e-05                     # rad/s/sqrt(s)
     accel_noise_density: 0.00392266             # m/s^2/sqrt(Hz) = 400 ug/sqrt(Hz)
