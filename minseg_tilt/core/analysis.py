@@ -286,7 +286,9 @@ def analyze(data: SessionData, params: dict[str, EstimatorParams | KalmanParams]
     estimates = replay(data, params)
     scored = score_mask(data.t, data.truth) if len(data.t) else np.zeros(0, dtype=bool)
     agreements, recorded_rms = {}, {}
-    for name, values in data.recorded.items():
+    order = list(ESTIMATORS)
+    for name in sorted(data.recorded, key=lambda n: (order.index(n) if n in order else 99, n)):
+        values = data.recorded[name]
         if name in estimates:
             agreements[name], matched = compare_recorded(data, name, params[name],
                                                          estimates[name])
