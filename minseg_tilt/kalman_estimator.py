@@ -8,10 +8,9 @@ Beside the tilt it publishes the x component of the gyro bias it has learned on
 import dataclasses
 
 from minseg_tilt.core.kalman import KALMAN_RANGES, KalmanParams, TiltKalman
-from minseg_tilt.estimator_node import BIAS_AND_TIMING_SPECS, EstimatorNode, seconds, TILT_QOS
+from minseg_tilt.estimator_node import BIAS_AND_TIMING_SPECS, EstimatorNode, TILT_QOS
 from minseg_tilt.parameters import Spec
 from minseg_tilt.spin import main_for
-from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
 
 _DEFAULTS = KalmanParams()
@@ -52,9 +51,8 @@ class KalmanEstimatorNode(EstimatorNode):
         fields = {f.name for f in dataclasses.fields(KalmanParams)}
         return KalmanParams(**{k: v for k, v in values.items() if k in fields})
 
-    def _on_imu(self, msg: Imu) -> None:
-        w, a = msg.angular_velocity, msg.linear_acceleration
-        angle = self.estimator.update(seconds(msg.header.stamp), (w.x, w.y, w.z), (a.x, a.y, a.z))
+    def _estimate(self, t: float, gyro, accel) -> None:
+        angle = self.estimator.update(t, gyro, accel)
         if angle is not None:
             self._publisher.publish(Float64(data=angle))
             self._bias_publisher.publish(Float64(data=self.estimator.gyro_bias[0]))
