@@ -46,13 +46,14 @@ TICK = os.sysconf('SC_CLK_TCK')
 PAGE = os.sysconf('SC_PAGE_SIZE')
 
 
-def frame(k: int) -> bytes:
-    """Return frame k of a board rocking about x at 1 kHz (raw counts, ±4 g, ±250 °/s)."""
-    angle = 0.3 * math.sin(0.005 * k)
+def frame(k: int, rate: float) -> bytes:
+    """Return frame k of a board sampling at rate Hz, rocking about x (±4 g, ±250 °/s)."""
+    t = k / rate  # s of device time
+    angle = 0.3 * math.sin(5.0 * t)
     return encode_frame(RawSample(
         accel=(12, round(8192 * math.sin(angle)), round(8192 * math.cos(angle))),
-        gyro=(round(0.0015 * math.cos(0.005 * k) * 1000 * 32768 / math.radians(250)), -4, 3),
-        temp=-1500, seq=k % 65536, t_us=(1000 * k) % 2 ** 32))
+        gyro=(round(1.5 * math.cos(5.0 * t) * 32768 / math.radians(250)), -4, 3),
+        temp=-1500, seq=k % 65536, t_us=round(t * 1e6) % 2 ** 32))
 
 
 def cpu_seconds(pid: int) -> float:
@@ -83,8 +84,9 @@ class Process:
     def __init__(self, argv: list[str], name: str) -> None:
         self.name = name
         self.lines: list[str] = []
-        self.popen = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      text=True, cwd=ROOT)
+        self.popen = subprocess.Popen(  # Ctrl-C reaches it even from a background bench
+            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
 
@@ -129,6 +131,7 @@ class Writer:
 
     def __init__(self, board: PtyBoard, rate: float) -> None:
         self.board = board
+        self.rate = rate
         self.period = 1.0 / rate
         self.k = 0
         self.short_writes = 0
@@ -141,7 +144,7 @@ class Writer:
             delay = start + n * self.period - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            data = frame(self.k)
+            data = frame(self.k, self.rate)
             if times is not None:
                 times.append(time.monotonic_ns())
             if self.board.write(data) != len(data):
