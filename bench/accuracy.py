@@ -21,8 +21,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
-from minseg_tilt.core.complementary import ComplementaryOptions  # noqa: E402
-from minseg_tilt.core.complementary import OptionComplementaryFilter  # noqa: E402
 from minseg_tilt.core.estimators import AccelTilt, ComplementaryFilter  # noqa: E402
 from minseg_tilt.core.estimators import EstimatorParams, GyroIntegrator  # noqa: E402
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman  # noqa: E402
@@ -77,14 +75,14 @@ def estimators(config: dict, foreign: bool) -> dict:
     lab = {node: params(EstimatorParams, node) for node in
            ('gyro_estimator', 'accel_estimator', 'complementary_estimator')}
     kalman = params(KalmanParams, 'kalman_estimator')
-    options = params(ComplementaryOptions, 'complementary_estimator', time_constant=1.0,
+    options = params(EstimatorParams, 'complementary_estimator', time_constant=1.0,
                      accel_gating=True, saturation=True)
     return {
         'gyro': lambda t, g, a: GyroIntegrator.batch(t, g, a, lab['gyro_estimator']),
         'accel': lambda t, g, a: AccelTilt.batch(t, g, a, lab['accel_estimator']),
         'complementary': lambda t, g, a: ComplementaryFilter.batch(
             t, g, a, lab['complementary_estimator']),
-        'compl_options': lambda t, g, a: OptionComplementaryFilter.batch(t, g, a, options),
+        'compl_options': lambda t, g, a: ComplementaryFilter.batch(t, g, a, options),
         'kalman': lambda t, g, a: TiltKalman.batch(t, g, a, kalman),
     }
 

@@ -188,3 +188,21 @@ def test_stray_samples_are_skipped_and_never_published_as_nonfinite(ros):
     send(ros, [imu(5.04, (0, 0, 0), (0, -9.8, 0))], received, 4)
     assert all(math.isfinite(m.data) for m in received)
     assert received[-1].data == pytest.approx(0.02 * -math.pi / 2)
+
+
+def test_complementary_options_switched_on_live_reach_the_filter(ros):
+    node = ros.start(ComplementaryEstimatorNode)
+    received = ros.collect(Float64, 'tilt/complementary')
+    options = [Parameter('time_constant', value=0.5), Parameter('accel_gating', value=True),
+               Parameter('saturation', value=True), Parameter('gating_acceleration', value=2.0)]
+    assert all(r.successful for r in ros.set_parameters('complementary_estimator', options))
+    messages = sweep()
+    send(ros, messages, received, len(messages))
+    t = np.array([stamp_seconds(m) for m in messages])
+    gyro = np.array([[m.angular_velocity.x, 0, 0] for m in messages])
+    accel = np.array([[0, m.linear_acceleration.y, m.linear_acceleration.z] for m in messages])
+    params = EstimatorParams(time_constant=0.5, accel_gating=True, saturation=True,
+                             gating_acceleration=2.0)
+    assert node.estimator.params == params
+    np.testing.assert_allclose([m.data for m in received],
+                               ComplementaryFilter.batch(t, gyro, accel, params), atol=1e-12)

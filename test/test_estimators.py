@@ -246,3 +246,17 @@ def test_eq_3_3_transfer_function_reproduces_the_filter():
     ha = accel_lowpass(alpha, ts)
     expected, _ = signal.lfilter(ha.num, ha.den, theta_a, zi=[alpha * theta_a[0]])
     np.testing.assert_allclose(out[1:], expected[1:], atol=1e-12)
+
+
+def test_complementary_filter_upside_down_keeps_its_branch_through_taps():
+    # Lying upside down, θa near ±pi flips across the wrap on every tap: no turn may slip.
+    n, rate, angle = 3000, 200.0, math.pi - 0.01
+    t = np.arange(n) / rate
+    accel = np.tile([0.0, 9.81 * math.sin(angle), 9.81 * math.cos(angle)], (n, 1))
+    accel += np.random.default_rng(5).normal(0.0, 0.3, (n, 3))
+    accel[::97, 1] += 60.0 * np.sign(np.sin(np.arange(len(accel[::97]))))
+    params = EstimatorParams(alpha=0.98)
+    estimate = ComplementaryFilter.batch(t, np.zeros((n, 3)), accel, params)
+    loop = run(ComplementaryFilter(params), t, np.zeros((n, 3)), accel)
+    np.testing.assert_allclose(loop, estimate, rtol=0, atol=1e-12)
+    assert np.max(np.abs(wrap_angle(estimate[400:] - angle))) < math.radians(10.0)

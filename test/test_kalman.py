@@ -4,10 +4,10 @@ import dataclasses
 import math
 from pathlib import Path
 
-from minseg_tilt.core.complementary import ComplementaryOptions, OptionComplementaryFilter
 from minseg_tilt.core.estimators import ComplementaryFilter, EstimatorParams
-from minseg_tilt.core.kalman import gains, KalmanParams, linear_recursion, rotations, TiltKalman
+from minseg_tilt.core.kalman import gains, KalmanParams, rotations, TiltKalman
 from minseg_tilt.core.recordings import find_recordings, load_recording
+from minseg_tilt.core.recursion import linear_recursion
 import numpy as np
 import pytest
 
@@ -106,22 +106,13 @@ def test_parameters_out_of_range_are_refused():
     with pytest.raises(ValueError, match='accel_noise_density'):
         KalmanParams(accel_noise_density=0.0)
     with pytest.raises(ValueError, match='time_constant'):
-        ComplementaryOptions(time_constant=-1.0)
-
-
-def test_options_off_are_the_lab_filter_bit_for_bit():
-    t, gyro, accel = still(n=800)
-    gyro[:, 0] += np.sin(3 * t)
-    lab = ComplementaryFilter.batch(t, gyro, accel, EstimatorParams(alpha=0.9, gyro_bias=0.01))
-    options = OptionComplementaryFilter.batch(
-        t, gyro, accel, ComplementaryOptions(alpha=0.9, gyro_bias=0.01))
-    np.testing.assert_allclose(options, lab, rtol=0, atol=1e-12)
+        EstimatorParams(time_constant=-1.0)
 
 
 @pytest.mark.parametrize('options', [
-    ComplementaryOptions(time_constant=0.5),
-    ComplementaryOptions(accel_gating=True, saturation=True),
-    ComplementaryOptions(time_constant=2.0, accel_gating=True, saturation=True, max_gap=0.1),
+    EstimatorParams(time_constant=0.5),
+    EstimatorParams(accel_gating=True, saturation=True),
+    EstimatorParams(time_constant=2.0, accel_gating=True, saturation=True, max_gap=0.1),
 ])
 def test_options_batch_equals_per_sample(options):
     t, gyro, accel = still(n=900)
@@ -129,8 +120,8 @@ def test_options_batch_equals_per_sample(options):
     accel[:, 1] += 3.0 * np.sin(13 * t)
     t = t.copy()
     t[500:] += 1.0
-    _, loop = per_sample(OptionComplementaryFilter, options, t, gyro, accel)
-    np.testing.assert_allclose(loop, OptionComplementaryFilter.batch(t, gyro, accel, options),
+    _, loop = per_sample(ComplementaryFilter, options, t, gyro, accel)
+    np.testing.assert_allclose(loop, ComplementaryFilter.batch(t, gyro, accel, options),
                                rtol=0, atol=1e-12)
 
 
@@ -140,8 +131,8 @@ def test_time_constant_keeps_the_response_at_any_rate():
         t = np.arange(int(3 * rate)) / rate
         accel = np.tile([0.0, 0.0, G], (len(t), 1))
         accel[t >= 1.0] = [0.0, G * math.sin(0.2), G * math.cos(0.2)]
-        out = OptionComplementaryFilter.batch(t, np.zeros((len(t), 3)), accel,
-                                              ComplementaryOptions(time_constant=0.5))
+        out = ComplementaryFilter.batch(t, np.zeros((len(t), 3)), accel,
+                                        EstimatorParams(time_constant=0.5))
         steps.append(np.interp(1.5, t, out))
     assert steps[0] == pytest.approx(steps[1], rel=0.05)
 
@@ -186,9 +177,9 @@ def test_options_filter_upside_down_with_spikes_stays_on_its_branch():
     accel = np.tile([0.0, G * math.sin(angle), G * math.cos(angle)], (n, 1))
     accel += np.random.default_rng(5).normal(0.0, 0.3, (n, 3))
     accel[::97, 1] += 60.0 * np.sign(np.sin(np.arange(len(accel[::97]))))  # taps
-    options = ComplementaryOptions(time_constant=1.0)
-    estimate = OptionComplementaryFilter.batch(t, np.zeros((n, 3)), accel, options)
-    _, loop = per_sample(OptionComplementaryFilter, options, t, np.zeros((n, 3)), accel)
+    options = EstimatorParams(time_constant=1.0)
+    estimate = ComplementaryFilter.batch(t, np.zeros((n, 3)), accel, options)
+    _, loop = per_sample(ComplementaryFilter, options, t, np.zeros((n, 3)), accel)
     np.testing.assert_allclose(loop, estimate, rtol=0, atol=1e-12)
     error = np.angle(np.exp(1j * (estimate[400:] - angle)))
     assert np.max(np.abs(error)) < math.radians(5.0)

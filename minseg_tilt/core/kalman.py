@@ -44,18 +44,16 @@ import dataclasses
 import math
 
 from minseg_tilt.core.estimators import _TiltEstimator
-from minseg_tilt.core.scaling import COUNTS_PER_FULL_SCALE, INT16_MAX, STANDARD_GRAVITY
+from minseg_tilt.core.recursion import linear_recursion
+from minseg_tilt.core.scaling import SATURATION_FRACTION, STANDARD_GRAVITY
 from minseg_tilt.core.timing import classify_steps, is_finite, Step
 import numpy as np
-from scipy.linalg import lapack
 
 # MPU-6050 datasheet (PS-MPU-6000A rev 3.4): rate noise spectral density 0.005 °/s/√Hz,
 # accelerometer power spectral density 400 µg/√Hz.
 MPU6050_GYRO_NOISE_DENSITY = math.radians(0.005)              # rad/s/√Hz
 MPU6050_ACCEL_NOISE_DENSITY = 400e-6 * STANDARD_GRAVITY      # m/s²/√Hz
 MPU6050_GYRO_FULL_SCALE = math.radians(250.0)                # rad/s, the lab's ±250 °/s
-# A reading within half a count of the int16 limit is a clipped one.
-SATURATION_FRACTION = (INT16_MAX - 0.5) / COUNTS_PER_FULL_SCALE
 
 # Valid range of each parameter (inclusive), shared by the core and the ROS descriptors.
 KALMAN_RANGES = {
@@ -179,30 +177,6 @@ def _skew(v: np.ndarray) -> np.ndarray:
     out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
     out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
     return out
-
-
-def linear_recursion(m: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """
-    Return x with x(0) = c(0), x(k) = m(k)·x(k−1) + c(k); m (N, n, n), c (N, n).
-
-    The recursion is the unit lower block-bidiagonal system x(k) − m(k)·x(k−1) = c(k),
-    solved by LAPACK's banded triangular solver (forward substitution, O(N·n²)).
-    """
-    count, n = c.shape
-    if count == 0:
-        return np.zeros((0, n))
-    band = np.zeros((2 * n, count * n), order='F')
-    # band[n + i − j, n·(k−1) + j] = −m(k)[i, j]; band's memory is a C array [k − 1, j, n + i − j]
-    # whose entries [k − 1, j, n − j + i] are seen as [k − 1, j, i] through a skewed view
-    rows = band.T.reshape(count, n, 2 * n)
-    step_k, step_j, step_d = rows.strides
-    skewed = np.lib.stride_tricks.as_strided(rows[:, 0, n:], shape=(count, n, n),
-                                             strides=(step_k, step_j - step_d, step_d))
-    np.negative(m[1:].transpose(0, 2, 1), out=skewed[:-1])
-    x, info = lapack.dtbtrs(band, c.reshape(-1, 1), uplo='L', diag='U', overwrite_b=1)
-    if info != 0:
-        raise np.linalg.LinAlgError(f'dtbtrs failed with info={info}')
-    return x.reshape(count, n)
 
 
 def _measurements(accel: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:

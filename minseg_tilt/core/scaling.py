@@ -13,6 +13,8 @@ GYRO_FULL_SCALES_DPS = (250, 500, 1000, 2000)
 ACCEL_FULL_SCALES_G = (2, 4, 8, 16)
 INT16_MIN = -32768
 INT16_MAX = 32767
+# A rate within half a count of the int16 limit is a clipped one (lab Task 7).
+SATURATION_FRACTION = (INT16_MAX - 0.5) / COUNTS_PER_FULL_SCALE
 
 
 def gyro_counts_per_rad_s(full_scale_dps: int) -> float:
