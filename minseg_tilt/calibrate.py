@@ -35,6 +35,7 @@ from sensor_msgs.msg import Imu
 
 PARAMETER_NAMES = ('gyro_bias', 'accel_bias_y', 'accel_bias_z')
 SERVICE_TIMEOUT = 2.0  # s to wait for a node's parameter services
+FIRST_SAMPLE_WAIT = 5.0  # s to wait for the first sample (DDS discovery)
 DEFAULT_OUTPUT = 'minseg_tilt_calibration.yaml'
 
 
@@ -90,18 +91,19 @@ class CalibrateNode(Node):
         accel = np.array([row[2] for row in rows], dtype=float).reshape(-1, 3)
         return t, gyro, accel
 
-    def listen(self, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def listen(self, duration: float, first_sample_wait: float = FIRST_SAMPLE_WAIT
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """
         Collect samples for ``duration`` s from the first one and return them.
 
-        An executor on another thread spins this node. Waits up to ``duration`` s for the
-        first sample (the subscription matching the driver takes a moment).
+        An executor on another thread spins this node. Waits up to ``first_sample_wait`` s
+        for the first sample (discovering the driver takes a moment).
         """
         with self._lock:
             self._samples.clear()
         self.collecting = True
         try:
-            deadline = time.monotonic() + duration
+            deadline = time.monotonic() + first_sample_wait
             while self.sample_count == 0 and time.monotonic() < deadline:
                 time.sleep(0.01)
             if self.sample_count:
@@ -210,6 +212,9 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
                         help='seconds to listen (default 10)')
     parser.add_argument('--output', '-o', default=DEFAULT_OUTPUT,
                         help=f'YAML file to write (default {DEFAULT_OUTPUT}); "" = none')
+    parser.add_argument('--wait', type=float, default=FIRST_SAMPLE_WAIT,
+                        help='seconds to wait for the first sample (default '
+                        f'{FIRST_SAMPLE_WAIT:g})')
     parser.add_argument('--no-apply', action='store_true',
                         help='do not set the parameters on the running nodes')
     parser.add_argument('--gyro-full-scale', type=int, default=250, choices=GYRO_FULL_SCALES_DPS,
@@ -231,7 +236,7 @@ def run(node: CalibrateNode, options: argparse.Namespace, out=sys.stdout) -> int
     print(f'calibrate: listening to {node.resolve_topic_name("imu/data_raw")} for '
           f'{options.duration:g} s; keep the robot flat (battery holder down) and still',
           file=out, flush=True)
-    t, gyro, accel = node.listen(options.duration)
+    t, gyro, accel = node.listen(options.duration, options.wait)
     try:
         calibration = calibrate(t, gyro, accel, gyro_counts_per_unit=gyro_scale,
                                 accel_counts_per_unit=accel_scale,

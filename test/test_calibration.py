@@ -3,6 +3,10 @@
 import argparse
 import io
 import math
+import os
+import pathlib
+import subprocess
+import sys
 
 from minseg_tilt.calibrate import CalibrateNode, parameters_yaml, run, yaml_double
 from minseg_tilt.complementary_estimator import ComplementaryEstimatorNode
@@ -20,6 +24,7 @@ from ros_harness import wait_for
 import yaml
 
 RATE = 100.0
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def measure(recording, **limits):
@@ -104,8 +109,8 @@ def test_the_written_yaml_loads_into_an_estimator_node(ros, tmp_path):
 
 
 def options(tmp_path, **overrides):
-    values = {'duration': 1.5, 'output': str(tmp_path / 'cal.yaml'), 'no_apply': False,
-              'gyro_full_scale': 250, 'accel_full_scale': 4, 'min_samples': 100}
+    values = {'duration': 1.5, 'wait': 5.0, 'output': str(tmp_path / 'cal.yaml'),
+              'no_apply': False, 'gyro_full_scale': 250, 'accel_full_scale': 4, 'min_samples': 100}
     values.update(overrides)
     return argparse.Namespace(**values)
 
@@ -142,7 +147,40 @@ def test_calibrate_with_no_data_refuses_and_changes_nothing(ros, tmp_path):
     gyro = ros.start(GyroEstimatorNode)
     node = ros.start(CalibrateNode)
     out = io.StringIO()
-    assert run(node, options(tmp_path, duration=0.3), out) == 1
+    assert run(node, options(tmp_path, duration=0.3, wait=0.3), out) == 1
     assert 'refused: only 0 samples' in out.getvalue()
     assert gyro.estimator.params.gyro_bias == 0.0
+    assert not (tmp_path / 'cal.yaml').exists()
+
+
+def run_command(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-m', 'minseg_tilt.calibrate', *args], cwd=ROOT,
+                          env={**os.environ, 'PYTHONPATH': str(ROOT)}, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_the_command_measures_the_simulated_minseg_and_writes_the_file(ros, tmp_path):
+    link = str(tmp_path / 'minseg')
+    gyro = ros.start(GyroEstimatorNode)
+    driver = ros.start(DriverNode, parameter_overrides=[
+        Parameter('port', value=link), Parameter('reconnect_period', value=0.1)])
+    ros.start(SimNode, parameter_overrides=[
+        Parameter('rate', value=RATE), Parameter('session', value='still'),
+        Parameter('link', value=link)])
+    assert wait_for(lambda: driver.connected)
+    output = tmp_path / 'cal.yaml'
+    result = run_command('--duration', '1.5', '-o', str(output), '--ros-args',
+                         '--log-level', 'warn')
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'gyro x bias' in result.stdout and '/gyro_estimator: gyro_bias' in result.stdout
+    written = yaml.safe_load(output.read_text())['/**']['ros__parameters']
+    assert abs(written['gyro_bias'] * SensorModel().gyro_scale - 70.0) < 3.0
+    assert gyro.estimator.params.gyro_bias == written['gyro_bias']
+
+
+def test_the_command_with_nothing_to_listen_to_exits_1_with_the_reason(tmp_path):
+    result = run_command('--duration', '0.3', '--wait', '0.3', '-o', str(tmp_path / 'cal.yaml'))
+    assert result.returncode == 1
+    assert 'refused: only 0 samples arrived' in result.stdout
+    assert 'Traceback' not in result.stderr
     assert not (tmp_path / 'cal.yaml').exists()
