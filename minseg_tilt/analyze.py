@@ -20,7 +20,8 @@ from minseg_tilt.core.analysis import (Analysis, analyze, ESTIMATORS, make_param
                                        params_from_ros_yaml, published_on_samples,
                                        SessionData)
 from minseg_tilt.core.recordings import (ACCEL_COLUMNS, GYRO_COLUMNS, load_recording,
-                                         TRUTH_COLUMN, wrapped_error)
+                                         MOVEMENT_COLUMN, PITCH_COLUMN, TRUTH_COLUMN,
+                                         wrapped_error)
 from minseg_tilt.core.scaling import (accel_counts_per_m_s2, ACCEL_FULL_SCALES_G,
                                       gyro_counts_per_rad_s, GYRO_FULL_SCALES_DPS)
 import numpy as np
@@ -143,7 +144,9 @@ def read_csv(path: pathlib.Path) -> SessionData:
     except (OSError, ValueError) as error:
         raise InputError(f'{path}: cannot read the recording: {error}') from None
     return SessionData(source=str(path), t=recording.t, gyro=recording.gyro,
-                       accel=recording.accel, truth=recording.truth)
+                       accel=recording.accel, truth=recording.truth,
+                       pitch=recording.columns.get(PITCH_COLUMN),
+                       movement=recording.columns.get(MOVEMENT_COLUMN))
 
 
 def parse_value(text: str):

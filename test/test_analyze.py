@@ -10,7 +10,7 @@ from matplotlib import image
 from minseg_tilt.analyze import align_by_order, main, parse_arguments, run
 from minseg_tilt.core.analysis import analyze, ESTIMATORS, make_params, SessionData
 from minseg_tilt.core.estimators import EstimatorParams
-from minseg_tilt.core.recordings import load_recording
+from minseg_tilt.core.recordings import load_recording, score
 from minseg_tilt.core.simulation import lab_session, SensorModel, simulate
 from minseg_tilt.record import BagWriter
 import numpy as np
@@ -246,3 +246,19 @@ def test_a_later_params_file_overrides_an_earlier_one(tmp_path):
     assert parameters['complementary']['alpha'] == 0.9
     assert parameters['complementary']['gyro_bias'] == 0.0091
     assert parameters['accel']['accel_bias_y'] == 0.15
+
+
+def test_a_csv_is_scored_by_the_recording_convention_movement_and_pitch(tmp_path):
+    data = lab_data(20.0)
+    movement = (data.t >= 10.0).astype(float)
+    header = 't_s,gx_rad_s,gy_rad_s,gz_rad_s,ax_m_s2,ay_m_s2,az_m_s2,truth_roll_rad,movement'
+    table = np.column_stack((data.t, data.gyro, data.accel, data.truth, movement))
+    np.savetxt(tmp_path / 'rec.csv', table, delimiter=',', header=header, comments='')
+    code, text = analyse('--csv', str(tmp_path / 'rec.csv'), '--out', str(tmp_path / 'out'),
+                         '--json', '--no-plots')
+    recording = load_recording(tmp_path / 'rec.csv')
+    estimate = ESTIMATORS['accel'][0].batch(recording.t, recording.gyro, recording.accel)
+    assert json.loads(text)['rms_error_deg']['accel'] == pytest.approx(
+        score(recording, estimate), rel=1e-12)
+    assert score(recording, estimate) != pytest.approx(
+        analyze(data, {'accel': EstimatorParams()}).rms_deg['accel'], rel=1e-3)

@@ -39,7 +39,8 @@ class SessionData:
     A recorded session: the IMU samples, the reference angle, recorded estimates.
 
     ``truth`` is aligned with the samples (NaN where unknown); ``recorded`` holds each
-    recorded ``tilt/<name>`` topic's values in the order they were published.
+    recorded ``tilt/<name>`` topic's values in the order they were published. ``pitch`` and
+    ``movement``, where a recording has them, narrow the samples scored (score_mask).
     """
 
     source: str
@@ -48,6 +49,8 @@ class SessionData:
     accel: np.ndarray    # (N, 3) m/s²
     truth: np.ndarray    # (N,) rad
     recorded: dict[str, np.ndarray] = field(default_factory=dict)
+    pitch: np.ndarray | None = None     # (N,) rad, a recording's truth_pitch_rad column
+    movement: np.ndarray | None = None  # (N,) 0/1, a recording's movement column
 
 
 def make_params(name: str, values: dict) -> EstimatorParams | KalmanParams:
@@ -284,7 +287,8 @@ def analyze(data: SessionData, params: dict[str, EstimatorParams | KalmanParams]
     """Measure, replay, compare and score one session (see the module docstring)."""
     still = still_parts(data.t, data.gyro, data.accel, criteria)
     estimates = replay(data, params)
-    scored = score_mask(data.t, data.truth) if len(data.t) else np.zeros(0, dtype=bool)
+    scored = (score_mask(data.t, data.truth, data.pitch, data.movement) if len(data.t)
+              else np.zeros(0, dtype=bool))
     agreements, recorded_rms = {}, {}
     order = list(ESTIMATORS)
     for name in sorted(data.recorded, key=lambda n: (order.index(n) if n in order else 99, n)):
