@@ -94,6 +94,12 @@ def read_bag(path: pathlib.Path, imu_topic: str = IMU_TOPIC,
     """
     if not path.exists():
         raise InputError(f'{path}: no such file or folder')
+    if path.is_dir() and not (path / 'metadata.yaml').exists():
+        storage = sorted(f.name for f in path.iterdir() if f.suffix in BAG_SUFFIXES)
+        if storage:
+            raise InputError(
+                f'{path}: an incomplete bag, {storage[0]} without metadata.yaml (the recorder '
+                f'was not stopped cleanly); try: analyze {path / storage[0]}')
     imu_rows, tilt = [], {}
     try:
         with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:

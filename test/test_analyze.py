@@ -3,7 +3,6 @@
 import json
 import math
 import pathlib
-import shutil
 
 from live_session import ALPHA, GYRO_BIAS, record_live_session
 from matplotlib import image
@@ -221,11 +220,16 @@ def test_things_that_are_not_bags_say_so(tmp_path, capsys):
     assert 'not a rosbag2' in failure(capsys, str(tmp_path / 'notes.txt'))
     assert 'not a rosbag2' in failure(capsys, str(tmp_path / 'empty'))
     assert 'no such file or folder' in failure(capsys, str(tmp_path / 'missing'))
+
+
+def test_a_bag_folder_without_metadata_is_incomplete_and_its_file_still_reads(tmp_path, capsys):
     bag = tmp_path / 'bag'
-    write_bag(bag, 'mcap', lab_data(1.0))
+    write_bag(bag, 'mcap', lab_data(3.0))
     (bag / 'metadata.yaml').unlink()
-    assert 'not a rosbag2' in failure(capsys, str(bag))
-    shutil.rmtree(bag)
+    message = failure(capsys, str(bag))
+    assert 'incomplete bag, bag.mcap without metadata.yaml' in message
+    code, text = analyse(str(bag / 'bag.mcap'), '--out', str(tmp_path / 'out'), '--no-plots')
+    assert code == 0 and '300 samples' in text
 
 
 def test_a_csv_that_is_not_a_recording_says_what_is_missing(tmp_path, capsys):
