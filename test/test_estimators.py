@@ -260,3 +260,16 @@ def test_complementary_filter_upside_down_keeps_its_branch_through_taps():
     loop = run(ComplementaryFilter(params), t, np.zeros((n, 3)), accel)
     np.testing.assert_allclose(loop, estimate, rtol=0, atol=1e-12)
     assert np.max(np.abs(wrap_angle(estimate[400:] - angle))) < math.radians(10.0)
+
+
+@pytest.mark.parametrize('full_scale,clipped_is_trusted', [
+    (math.radians(250.0), False), (0.0, True)])
+def test_saturation_option_takes_theta_a_on_clipped_samples_only(full_scale,
+                                                                 clipped_is_trusted):
+    params = EstimatorParams(alpha=0.9, sample_time=0.01, saturation=True,
+                             gyro_full_scale=full_scale)
+    clipped = math.radians(250.0) * 32767 / 32768
+    out = run(ComplementaryFilter(params), [0, 1, 2], [(0, 0, 0), (clipped, 0, 0), (1.0, 0, 0)],
+              [FLAT, STANDING, STANDING])
+    integrated = 0.1 * -math.pi / 2 + 0.9 * 0.01 * clipped
+    assert out[1] == pytest.approx(integrated if clipped_is_trusted else -math.pi / 2)

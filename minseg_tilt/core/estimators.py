@@ -55,7 +55,7 @@ class EstimatorParams:
     accel_gating: bool = False  # weight the accelerometer down while | |a| − g | is large
     gating_acceleration: float = 1.0  # m/s², the | |a| − g | that halves that weight
     saturation: bool = False    # on a clipped gyro sample, take θa instead of integrating
-    gyro_full_scale: float = math.radians(250.0)  # rad/s, the clipping level (lab Task 7)
+    gyro_full_scale: float = math.radians(250.0)  # rad/s, the clipping level; 0 = never
     gravity: float = STANDARD_GRAVITY  # m/s²
 
     def __post_init__(self) -> None:
@@ -349,7 +349,8 @@ def _alpha(p: EstimatorParams, dt: float, gyro: Sequence[float],
                          + (accel[2] - p.accel_bias_z) ** 2)
         excess = (norm - p.gravity) / p.gating_acceleration
         alpha = 1.0 - (1.0 - alpha) / (1.0 + excess * excess)
-    if p.saturation and max(abs(w) for w in gyro) >= p.gyro_full_scale * SATURATION_FRACTION:
+    if p.saturation and p.gyro_full_scale > 0.0 and (
+            max(abs(w) for w in gyro) >= p.gyro_full_scale * SATURATION_FRACTION):
         alpha = 0.0
     return alpha
 
@@ -366,7 +367,7 @@ def _alpha_batch(p: EstimatorParams, dt: np.ndarray, gyro: np.ndarray,
         excess = (np.sqrt(a[:, 0] ** 2 + a[:, 1] ** 2 + a[:, 2] ** 2) - p.gravity)
         excess /= p.gating_acceleration
         alpha = 1.0 - (1.0 - alpha) / (1.0 + excess * excess)
-    if p.saturation:
+    if p.saturation and p.gyro_full_scale > 0.0:
         clipped = np.abs(gyro).max(axis=1) >= p.gyro_full_scale * SATURATION_FRACTION
         alpha = np.where(clipped, 0.0, alpha)
     return alpha
