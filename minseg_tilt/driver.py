@@ -145,7 +145,8 @@ class DriverNode(Node):
         self._opened_at = time.monotonic()
         self._bytes_at = self._opened_at  # monotonic s of the last bytes read
         self._junk_since: float | None = None  # first bytes read since the last valid frame
-        self._last_report = (self._opened_at, dataclasses.asdict(self.parser.counters), 0)
+        self._last_report = (self._opened_at, self.parser,
+                             dataclasses.asdict(self.parser.counters), 0)
         self._reopen = threading.Event()
         self._stop = threading.Event()
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -284,10 +285,13 @@ class DriverNode(Node):
         last period. OK otherwise.
         """
         now = time.monotonic()
-        counters = dataclasses.asdict(self.parser.counters)
+        parser = self.parser
+        counters = dataclasses.asdict(parser.counters)
         resets = self.clock.resets
-        then, before, resets_before = self._last_report
-        self._last_report = (now, counters, resets)
+        then, parser_before, before, resets_before = self._last_report
+        self._last_report = (now, parser, counters, resets)
+        if parser is not parser_before:  # a protocol change made a new parser
+            before = dict.fromkeys(counters, 0)
         new = {key: counters[key] - before[key] for key in counters}
         elapsed = max(now - then, 1e-9)
         rate = new['frames'] / elapsed
