@@ -119,7 +119,8 @@ def plot(series: dict[str, Series], path: pathlib.Path) -> None:
 
 def start_processes(args, link: str, logs: pathlib.Path, scope: Scope,
                     executor) -> list[subprocess.Popen]:
-    """Start the estimators and the driver, then (once they are up) the sim, if it is used.
+    """
+    Start the estimators and the driver, then (once they are up) the sim, if it is used.
 
     Return the processes in the order they should be stopped: estimators, driver, sim.
     """

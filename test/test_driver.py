@@ -154,8 +154,8 @@ def test_parameter_service_answers_while_data_flows(ros, board):
     ('baud', 0, ['baud']),
     ('nominal_rate', 50.0, ['read-only']),
 ])
-def test_invalid_driver_parameter_is_refused_and_streaming_goes_on(ros, board, name, value,
-                                                                  words):
+def test_invalid_driver_parameter_is_refused_and_streaming_goes_on(
+        ros, board, name, value, words):
     start_driver(ros, board, protocol='binary')
     received = ros.collect(Imu, 'imu/data_raw', BEST_EFFORT)
     before = ros.get_parameters('driver', [name])
