@@ -27,6 +27,9 @@ KALMAN_SPECS = (
     Spec('accel_noise_density', _DEFAULTS.accel_noise_density, 'Accelerometer noise density '
          '(MPU-6050 datasheet: 400 ug/sqrt(Hz))', 'm/s^2/sqrt(Hz)',
          KALMAN_RANGES['accel_noise_density']),
+    Spec('accel_lowpass_time', _DEFAULTS.accel_lowpass_time, 'Time constant of the '
+         'accelerometer pre-filter, a low pass that turns with the gyro (rejects pushes, taps '
+         'and vibration); 0 disables it', 's', KALMAN_RANGES['accel_lowpass_time']),
     Spec('accel_disturbance_time', _DEFAULTS.accel_disturbance_time, 'Correlation time of '
          'the acceleration not explained by gravity: the larger, the more the accelerometer '
          'weight falls while | |a| - g | is large (Task 8)', 's',

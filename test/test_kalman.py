@@ -49,7 +49,7 @@ def test_rotations_match_the_matrix_exponential():
 
 def test_still_sensor_learns_the_bias_across_gravity_and_holds_the_tilt():
     t, gyro, accel = still()
-    angle, bias = TiltKalman.batch_states(t, gyro, accel)
+    angle, bias = TiltKalman.batch_states(t, gyro, accel, KalmanParams(gyro_bias=0.02))
     assert angle[-1] == pytest.approx(-0.5, abs=math.radians(0.2))
     up = np.array([0.0, math.sin(-0.5), math.cos(-0.5)])
     true = np.array([0.02, -0.01, 0.005])

@@ -9,14 +9,28 @@ Model, per sample of spacing dt (s):
 
 * propagation with all three gyro axes (gravity-vector propagation, exact for any rotation):
   u⁻ = A·u + dt·(b × ū), with A = exp(-[ω·dt]×) the rotation of the raw rate ω (rad/s);
-* measurement: the specific force in g, â = a/g = u + noise (not normalised: the average
-  of a/g over a zero-mean vibration or push is the up direction, that of a/|a| is not);
+* measurement: the specific force in g, a/g (not normalised: the average of a/g over a
+  zero-mean vibration or push is the up direction, that of a/|a| is not), low-passed in an
+  almost inertial frame before it is used: f = (1 − k)·A₀·f + k·a/g, k = 1 − exp(−dt/T_f),
+  a first-order low pass of time constant T_f (s) whose state turns with the gyro rate less
+  the configured x bias (A₀), so the low pass delays only the specific force's change
+  relative to the gyro-propagated frame (pushes, taps, vibration), not the body's rotation;
+  â = f = u + noise;
 * correction: u = u⁻ + g₁·e and b = b + g₂·(ū × e), e = â − u⁻.
 
-ū is a reference up direction from a first, bias-free stage (the same propagation of the
-raw rate with a scalar Kalman gain): it linearises the bias term, so both stages are linear
-recursions with coefficients that depend on the data only. That makes the batch an exact
-banded triangular solve (LAPACK dtbtrs) instead of a Python loop, and lets the per-sample
+With the correction's own first-order low pass this makes the accelerometer path second
+order (the idea of VQF's inertial-frame accelerometer filter, Laidig & Seel 2023), which
+rejects hand-held motion, taps and vibration far better than one first-order correction.
+The pre-filter does not use the learned bias: that puts a second lag inside the bias loop,
+and the benchmark shows the loop then rings (compensating the pre-filter's lag with the
+learned bias instead makes it diverge). The price: a bias the configuration does not remove
+makes f lag the up direction by about T_f·(b × u), a steady tilt error of T_f·b_x (rad) on a
+still sensor; set gyro_bias (the lab's calibration, Prep. 8) to keep it small.
+
+ū is a reference up direction from a bias-free stage (the same propagation of the raw rate
+with a scalar Kalman gain, on â): it linearises the bias term, so both stages are linear
+recursions with coefficients that depend on the data only. That makes the batch three exact
+banded triangular solves (LAPACK dtbtrs) instead of a Python loop, and lets the per-sample
 filter give the same numbers. The bias component along ū does not change the tilt and is
 never corrected.
 
@@ -60,6 +74,7 @@ KALMAN_RANGES = {
     'gyro_noise_density': (0.0, 1.0),          # rad/s/√Hz
     'gyro_bias_walk': (0.0, 1.0),              # rad/s/√s
     'accel_noise_density': (1e-9, 10.0),       # m/s²/√Hz
+    'accel_lowpass_time': (0.0, 100.0),        # s; 0 = no pre-filter
     'accel_disturbance_time': (0.0, 100.0),    # s
     'disturbance_window': (0.0, 100.0),        # s
     'gyro_full_scale': (0.0, 100.0),           # rad/s; 0 = no saturation check
@@ -79,6 +94,7 @@ class KalmanParams:
     gyro_noise_density: float = MPU6050_GYRO_NOISE_DENSITY     # rad/s/√Hz, N_g
     gyro_bias_walk: float = 1e-5                               # rad/s/√s, K_b
     accel_noise_density: float = MPU6050_ACCEL_NOISE_DENSITY   # m/s²/√Hz, N_a
+    accel_lowpass_time: float = 0.7                            # s, T_f; 0 = no pre-filter
     accel_disturbance_time: float = 0.0                        # s, T_d; 0 = no gating
     disturbance_window: float = 1.0                            # s, T_w
     gyro_full_scale: float = MPU6050_GYRO_FULL_SCALE           # rad/s; 0 = never saturated
@@ -215,6 +231,25 @@ def _inputs(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray, power: np.ndarr
     return g, rotation
 
 
+def _lowpass_coefficients(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray,
+                          rotation: np.ndarray, specific_force: np.ndarray,
+                          p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return (m, c) of the pre-filter f(k) = (1 − k)·A₀·f(k−1) + k·a/g, k = 1 − e^(−dt/T_f).
+
+    A₀ = exp(−[(ω − b₀)·dt]×) turns with the gyro rate less the configured x bias b₀;
+    ``rotation`` is that of the raw rate, reused when b₀ is 0. A clipped rate (Task 7) says
+    nothing about the rotation: the pre-filter restarts from a/g there (k = 1).
+    """
+    if p.accel_lowpass_time <= 0.0:
+        return np.zeros_like(rotation), specific_force
+    ok = (steps == Step.OK) & ~_saturated(gyro, p)
+    k = np.where(ok, -np.expm1(-dt / p.accel_lowpass_time), 1.0)
+    if p.gyro_bias != 0.0:
+        rotation = rotations(-(gyro - np.array([p.gyro_bias, 0.0, 0.0])) * dt[:, None])
+    return (1.0 - k)[:, None, None] * rotation, k[:, None] * specific_force
+
+
 def _reference_coefficients(steps: np.ndarray, g: Gains, rotation: np.ndarray,
                             direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return (m, c) of the bias-free stage v(k) = (1 − k)·A·v(k−1) + k·â."""
@@ -269,6 +304,7 @@ class TiltKalman(_TiltEstimator):
     def reset(self) -> None:
         """Restart: forget the up direction and the learned bias."""
         super().reset()
+        self._lowpass = np.zeros(3)
         self._reference = np.zeros(3)
         self._power = 0.0
         self._count = 0
@@ -303,6 +339,9 @@ class TiltKalman(_TiltEstimator):
         self._count = 1 if kind != Step.OK else self._count + 1
         count = np.array([float(self._count)])
         g, rotation = _inputs(steps, dts, w, power, count, p)
+        m, c = _lowpass_coefficients(steps, dts, w, rotation, f, p)
+        self._lowpass = m[0] @ self._lowpass + c[0]
+        f = self._lowpass[None, :]
         m, c = _reference_coefficients(steps, g, rotation, f)
         self._reference = m[0] @ self._reference + c[0]
         m, c = _main_coefficients(steps, dts, g, rotation, f, self._reference[None, :])
@@ -336,6 +375,7 @@ class TiltKalman(_TiltEstimator):
         power = linear_recursion(*_power_coefficients(steps, dt, excess2, p))[:, 0]
         count = counts(steps)
         g, rotation = _inputs(steps, dt, gyro[kept], power, count, p)
+        f = linear_recursion(*_lowpass_coefficients(steps, dt, gyro[kept], rotation, f, p))
         reference = linear_recursion(*_reference_coefficients(steps, g, rotation, f))
         m, c = _main_coefficients(steps, dt, g, rotation, f, reference)
         if len(c):
