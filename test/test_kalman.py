@@ -87,6 +87,23 @@ def test_tilt_follows_through_upside_down():
     assert np.max(np.abs(error)) < 1e-3
 
 
+def test_prefilter_rejects_a_vibration_without_lagging_the_rotation():
+    n, rate = 6000, 200.0
+    t = np.arange(n) / rate
+    angle = 0.4 * np.sin(0.5 * t)                # a slow swing about x
+    gyro = np.column_stack([0.2 * np.cos(0.5 * t), np.zeros(n), np.zeros(n)])
+    accel = np.column_stack([np.zeros(n), G * np.sin(angle), G * np.cos(angle)])
+    accel[:, 1:] += 2.0 * np.sin(2 * math.pi * 3.0 * t)[:, None]    # 3 Hz shaking, 2 m/s²
+
+    def rms(params):
+        error = TiltKalman.batch(t, gyro, accel, params)[1000:] - angle[1000:]
+        return math.sqrt(np.mean(error ** 2))
+
+    with_prefilter, without = rms(KalmanParams()), rms(KalmanParams(accel_lowpass_time=0.0))
+    assert with_prefilter < 0.5 * without
+    assert with_prefilter < math.radians(0.1)
+
+
 def test_saturated_rate_is_not_trusted():
     n, rate = 400, 100.0
     t = np.arange(n) / rate
