@@ -24,7 +24,11 @@ kalman_estimator:
     gyro_noise_density: 8.726646259971648e-05   # rad/s/sqrt(Hz) = 0.005 deg/s/sqrt(Hz)
     gyro_bias_walk: 1.0e-05                     # rad/s/sqrt(s)
     accel_noise_density: 0.00392266             # m/s^2/sqrt(Hz) = 400 ug/sqrt(Hz)
-    accel_lowpass_time: 0.7                     # s; accelerometer pre-filter, 0 = off
+    accel_lowpass_time: 1.2                     # s; accelerometer pre-filter, 0 = off
+    rest_gyro_threshold: 0.03490658503988659    # rad/s = 2 deg/s; 0 = no rest detection
+    rest_accel_threshold: 0.5                   # m/s^2
+    rest_time: 1.5                              # s
+    rest_filter_time: 0.5                       # s
     accel_disturbance_time: 0.0                 # s; > 0 weights the accelerometer down
     disturbance_window: 1.0                     # s
     gyro_full_scale: 4.363323129985824          # rad/s = 250 deg/s (driver gyro_full_scale_dps)

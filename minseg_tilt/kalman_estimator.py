@@ -30,6 +30,18 @@ KALMAN_SPECS = (
     Spec('accel_lowpass_time', _DEFAULTS.accel_lowpass_time, 'Time constant of the '
          'accelerometer pre-filter, a low pass that turns with the gyro (rejects pushes, taps '
          'and vibration); 0 disables it', 's', KALMAN_RANGES['accel_lowpass_time']),
+    Spec('rest_gyro_threshold', _DEFAULTS.rest_gyro_threshold, 'Rest detection: the gyro '
+         'rate and its deviation from its low pass stay below this (VQF: 2 deg/s); 0 disables '
+         'rest detection', 'rad/s', KALMAN_RANGES['rest_gyro_threshold']),
+    Spec('rest_accel_threshold', _DEFAULTS.rest_accel_threshold, 'Rest detection: the '
+         'accelerometer stays within this of its low pass (VQF: 0.5 m/s^2)', 'm/s^2',
+         KALMAN_RANGES['rest_accel_threshold']),
+    Spec('rest_time', _DEFAULTS.rest_time, 'Rest detection: how long both must hold before '
+         'the gyro bias is learned from the resting gyro (VQF: 1.5 s)', 's',
+         KALMAN_RANGES['rest_time']),
+    Spec('rest_filter_time', _DEFAULTS.rest_filter_time, 'Rest detection: time constant of '
+         'the gyro and accelerometer low pass (VQF: 0.5 s)', 's',
+         KALMAN_RANGES['rest_filter_time']),
     Spec('accel_disturbance_time', _DEFAULTS.accel_disturbance_time, 'Correlation time of '
          'the acceleration not explained by gravity: the larger, the more the accelerometer '
          'weight falls while | |a| - g | is large (Task 8)', 's',

@@ -47,14 +47,43 @@ def test_rotations_match_the_matrix_exponential():
         np.testing.assert_allclose(r, expm(skew), atol=1e-14)
 
 
-def test_still_sensor_learns_the_bias_across_gravity_and_holds_the_tilt():
+def test_still_sensor_learns_the_whole_bias_at_rest_and_holds_the_tilt():
     t, gyro, accel = still()
-    angle, bias = TiltKalman.batch_states(t, gyro, accel, KalmanParams(gyro_bias=0.02))
+    angle, bias = TiltKalman.batch_states(t, gyro, accel)
+    assert angle[-1] == pytest.approx(-0.5, abs=math.radians(0.2))
+    np.testing.assert_allclose(bias[-1], [0.02, -0.01, 0.005], atol=1e-3)
+
+
+def test_without_rest_detection_the_bias_along_gravity_is_not_learned():
+    t, gyro, accel = still()
+    params = KalmanParams(rest_gyro_threshold=0.0, gyro_bias=0.02)
+    angle, bias = TiltKalman.batch_states(t, gyro, accel, params)
     assert angle[-1] == pytest.approx(-0.5, abs=math.radians(0.2))
     up = np.array([0.0, math.sin(-0.5), math.cos(-0.5)])
     true = np.array([0.02, -0.01, 0.005])
     horizontal = true - true.dot(up) * up   # the part along gravity is unobservable
     np.testing.assert_allclose(bias[-1], horizontal, atol=1.5e-3)
+
+
+def test_a_slow_steady_turn_is_not_taken_for_a_bias():
+    t, gyro, accel = still(angle=0.0, bias=(0.0, 0.0, 0.0))
+    gyro[:, 2] = math.radians(3.0)               # turning about the vertical at 3 °/s
+    _, bias = TiltKalman.batch_states(t, gyro, accel)
+    assert abs(bias[-1, 2]) < math.radians(0.1)
+
+
+def test_batch_equals_per_sample_through_rest_motion_and_a_gap():
+    t, gyro, accel = still(n=3000)
+    moving = (t > 6.0) & (t < 9.0)
+    gyro[moving, 0] += 0.5 * np.sin(3.0 * t[moving])
+    accel[moving, 1] += 2.0 * np.sin(7.0 * t[moving])
+    t = t.copy()
+    t[2000:] += 1.0                              # a gap: restart, the rest bias is kept
+    f, loop = per_sample(TiltKalman, KalmanParams(), t, gyro, accel)
+    batch, bias = TiltKalman.batch_states(t, gyro, accel)
+    np.testing.assert_allclose(loop, batch, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(f.gyro_bias, bias[-1], atol=1e-12)
+    assert abs(bias[1100, 0] - 0.02) < 2e-3      # learned in the first rest, before the motion
 
 
 def test_batch_equals_per_sample_with_gaps_skips_and_saturation():

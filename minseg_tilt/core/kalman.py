@@ -11,25 +11,34 @@ Model, per sample of spacing dt (s):
   u⁻ = A·u + dt·(b × ū), with A = exp(-[ω·dt]×) the rotation of the raw rate ω (rad/s);
 * measurement: the specific force in g, a/g (not normalised: the average of a/g over a
   zero-mean vibration or push is the up direction, that of a/|a| is not), low-passed in an
-  almost inertial frame before it is used: f = (1 − k)·A₀·f + k·a/g, k = 1 − exp(−dt/T_f),
+  almost inertial frame before it is used: f = (1 − k)·A_r·f + k·a/g, k = 1 − exp(−dt/T_f),
   a first-order low pass of time constant T_f (s) whose state turns with the gyro rate less
-  the configured x bias (A₀), so the low pass delays only the specific force's change
-  relative to the gyro-propagated frame (pushes, taps, vibration), not the body's rotation;
-  â = f = u + noise;
-* correction: u = u⁻ + g₁·e and b = b + g₂·(ū × e), e = â − u⁻.
+  the rest bias b_r (A_r = exp(−[(ω − b_r)·dt]×)), so the low pass delays only the specific
+  force's change relative to the gyro-propagated frame (pushes, taps, vibration), not the
+  body's rotation; â = f = u + noise;
+* correction: u = u⁻ + g₁·e and b = b + g₂·(ū × e), e = â − u⁻;
+* at rest: b = (1 − g_r)·b + g_r·l_ω (below).
 
-With the correction's own first-order low pass this makes the accelerometer path second
-order (the idea of VQF's inertial-frame accelerometer filter, Laidig & Seel 2023), which
-rejects hand-held motion, taps and vibration far better than one first-order correction.
-The pre-filter does not use the learned bias: that puts a second lag inside the bias loop,
-and the benchmark shows the loop then rings (compensating the pre-filter's lag with the
-learned bias instead makes it diverge). The price: a bias the configuration does not remove
-makes f lag the up direction by about T_f·(b × u), a steady tilt error of T_f·b_x (rad) on a
-still sensor; set gyro_bias (the lab's calibration, Prep. 8) to keep it small.
+With the correction's own first-order low pass the accelerometer path is second order (the
+idea of VQF's inertial-frame accelerometer filter, Laidig & Seel 2023), which rejects
+hand-held motion, taps and vibration far better than one first-order correction.
+
+Rest detection (VQF's idea and default thresholds; the code is this module's own): l, a
+first-order low pass (time constant T_l) of the gyro rate and the specific force; the sensor
+is still where |ω − l_ω| < ω_r, |a − l_a| < a_r and every |l_ω| < ω_r (a slow turn is no
+bias), and at rest once it has been still for T_r s. At rest the gyro reads the bias on all
+three axes, also the one along gravity that the accelerometer cannot see: the rest bias b_r
+(starting at (gyro_bias, 0, 0)) and b are pulled to l_ω with the running-mean gain
+g_r = max(1/n, 1 − exp(−dt·K_b/N_g)) over the n rest samples seen so far. b_r depends on the
+data only; the pre-filter turns with it rather than with the learned b because the learned b
+would put the pre-filter's lag inside the bias loop, which the benchmark shows then rings
+(and compensating the lag with b instead makes it diverge). The price: a bias that neither
+the configuration nor a rest removes makes f lag the up direction by about T_f·(b × u), a
+tilt error of about T_f·b_x (rad) on a sensor that never rests.
 
 ū is a reference up direction from a bias-free stage (the same propagation of the raw rate
 with a scalar Kalman gain, on â): it linearises the bias term, so both stages are linear
-recursions with coefficients that depend on the data only. That makes the batch three exact
+recursions with coefficients that depend on the data only. That makes the batch a few exact
 banded triangular solves (LAPACK dtbtrs) instead of a Python loop, and lets the per-sample
 filter give the same numbers. The bias component along ū does not change the tilt and is
 never corrected.
@@ -75,6 +84,10 @@ KALMAN_RANGES = {
     'gyro_bias_walk': (0.0, 1.0),              # rad/s/√s
     'accel_noise_density': (1e-9, 10.0),       # m/s²/√Hz
     'accel_lowpass_time': (0.0, 100.0),        # s; 0 = no pre-filter
+    'rest_gyro_threshold': (0.0, 10.0),        # rad/s; 0 = no rest detection
+    'rest_accel_threshold': (0.0, 100.0),      # m/s²
+    'rest_time': (0.0, 3600.0),                # s
+    'rest_filter_time': (1e-3, 100.0),         # s
     'accel_disturbance_time': (0.0, 100.0),    # s
     'disturbance_window': (0.0, 100.0),        # s
     'gyro_full_scale': (0.0, 100.0),           # rad/s; 0 = no saturation check
@@ -94,7 +107,11 @@ class KalmanParams:
     gyro_noise_density: float = MPU6050_GYRO_NOISE_DENSITY     # rad/s/√Hz, N_g
     gyro_bias_walk: float = 1e-5                               # rad/s/√s, K_b
     accel_noise_density: float = MPU6050_ACCEL_NOISE_DENSITY   # m/s²/√Hz, N_a
-    accel_lowpass_time: float = 0.7                            # s, T_f; 0 = no pre-filter
+    accel_lowpass_time: float = 1.2                            # s, T_f; 0 = no pre-filter
+    rest_gyro_threshold: float = math.radians(2.0)             # rad/s, ω_r; 0 = never at rest
+    rest_accel_threshold: float = 0.5                          # m/s², a_r
+    rest_time: float = 1.5                                     # s, T_r
+    rest_filter_time: float = 0.5                              # s, T_l
     accel_disturbance_time: float = 0.0                        # s, T_d; 0 = no gating
     disturbance_window: float = 1.0                            # s, T_w
     gyro_full_scale: float = MPU6050_GYRO_FULL_SCALE           # rad/s; 0 = never saturated
@@ -232,22 +249,66 @@ def _inputs(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray, power: np.ndarr
 
 
 def _lowpass_coefficients(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray,
-                          rotation: np.ndarray, specific_force: np.ndarray,
+                          rest_bias: np.ndarray, specific_force: np.ndarray,
                           p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
     """
     Return (m, c) of the pre-filter f(k) = (1 − k)·A₀·f(k−1) + k·a/g, k = 1 − e^(−dt/T_f).
 
-    A₀ = exp(−[(ω − b₀)·dt]×) turns with the gyro rate less the configured x bias b₀;
-    ``rotation`` is that of the raw rate, reused when b₀ is 0. A clipped rate (Task 7) says
-    nothing about the rotation: the pre-filter restarts from a/g there (k = 1).
+    A₀ = exp(−[(ω − b_r)·dt]×) turns with the gyro rate less the rest bias b_r (N, 3) rad/s.
+    A clipped rate (Task 7) says nothing about the rotation: the pre-filter restarts from a/g
+    there (k = 1).
     """
     if p.accel_lowpass_time <= 0.0:
-        return np.zeros_like(rotation), specific_force
+        return np.zeros((len(dt), 3, 3)), specific_force
     ok = (steps == Step.OK) & ~_saturated(gyro, p)
     k = np.where(ok, -np.expm1(-dt / p.accel_lowpass_time), 1.0)
-    if p.gyro_bias != 0.0:
-        rotation = rotations(-(gyro - np.array([p.gyro_bias, 0.0, 0.0])) * dt[:, None])
+    rotation = rotations(-(gyro - rest_bias) * dt[:, None])
     return (1.0 - k)[:, None, None] * rotation, k[:, None] * specific_force
+
+
+def _rest_lowpass_coefficients(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray,
+                               accel: np.ndarray,
+                               p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+    """Return (β, c) of the rest detector's low pass l(k) = β·l(k−1) + (1 − β)·(ω, a)."""
+    beta = np.where(steps == Step.OK, np.exp(-dt / p.rest_filter_time), 0.0)
+    return beta, (1.0 - beta)[:, None] * np.hstack([gyro, accel])
+
+
+def _still(steps: np.ndarray, gyro: np.ndarray, accel: np.ndarray, lowpass: np.ndarray,
+           p: KalmanParams) -> np.ndarray:
+    """
+    Return True where the sensor looks still: ω and a within ω_r and a_r of their low pass l.
+
+    The low-passed rate itself must be below ω_r too (a slow turn is not a bias).
+    """
+    deviation_g = gyro - lowpass[:, :3]
+    deviation_a = accel - lowpass[:, 3:]
+    return ((steps == Step.OK)
+            & (np.einsum('ij,ij->i', deviation_g, deviation_g) < p.rest_gyro_threshold ** 2)
+            & (np.einsum('ij,ij->i', deviation_a, deviation_a) < p.rest_accel_threshold ** 2)
+            & np.all(np.abs(lowpass[:, :3]) < p.rest_gyro_threshold, axis=1))
+
+
+def _rest_bias_gain(rest: np.ndarray, rest_count: np.ndarray, dt: np.ndarray,
+                    p: KalmanParams) -> np.ndarray:
+    """
+    Return the rest bias gain g_r: the running mean 1/n of the n rest samples seen so far.
+
+    At rest the gyro reads the bias plus noise of density N_g; the gain never falls below
+    1 − exp(−dt·K_b/N_g), the steady Kalman gain of a bias that walks with K_b.
+    """
+    if p.gyro_noise_density > 0.0:
+        floor = -np.expm1(-dt * p.gyro_bias_walk / p.gyro_noise_density)
+    else:
+        floor = np.ones(len(dt))
+    return np.where(rest, np.maximum(floor, 1.0 / np.maximum(rest_count, 1.0)), 0.0)
+
+
+def _rest_coupling(m: np.ndarray, c: np.ndarray, gain: np.ndarray,
+                   rate: np.ndarray) -> None:
+    """Pull the bias rows of (m, c) to the low-passed rate at rest: b = (1 − g_r)·b + g_r·l_ω."""
+    m[:, 3:, :] *= (1.0 - gain)[:, None, None]
+    c[:, 3:] = (1.0 - gain)[:, None] * c[:, 3:] + gain[:, None] * rate
 
 
 def _reference_coefficients(steps: np.ndarray, g: Gains, rotation: np.ndarray,
@@ -286,6 +347,12 @@ def _main_coefficients(steps: np.ndarray, dt: np.ndarray, g: Gains, rotation: np
     return m, c
 
 
+def _scalar_recursion(beta: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Return x with x(k) = β(k)·x(k−1) + c(k), x(−1) = 0, column by column; c (N, n)."""
+    return np.column_stack([linear_recursion(beta[:, None, None], c[:, i, None])[:, 0]
+                            for i in range(c.shape[1])]) if len(c) else np.zeros(c.shape)
+
+
 def _tilt(u: np.ndarray) -> np.ndarray:
     return np.arctan2(u[:, 1], u[:, 2])
 
@@ -305,6 +372,11 @@ class TiltKalman(_TiltEstimator):
         """Restart: forget the up direction and the learned bias."""
         super().reset()
         self._lowpass = np.zeros(3)
+        self._rest_lowpass = np.zeros(6)
+        self._clock = 0.0
+        self._last_motion = 0.0
+        self._rest_count = 0
+        self._rest_bias = np.array([self.params.gyro_bias, 0.0, 0.0])
         self._reference = np.zeros(3)
         self._power = 0.0
         self._count = 0
@@ -332,6 +404,7 @@ class TiltKalman(_TiltEstimator):
         kind, dt = step
         steps = np.array([kind], dtype=np.int8)
         dts, w = np.array([dt]), np.array([gyro], dtype=float)
+        a_kept = np.array([a], dtype=float)
         f, excess2 = _measurements(np.array([accel], dtype=float), p)
         m, c = _power_coefficients(steps, dts, excess2, p)
         self._power = m[0, 0, 0] * self._power + c[0, 0]
@@ -339,12 +412,24 @@ class TiltKalman(_TiltEstimator):
         self._count = 1 if kind != Step.OK else self._count + 1
         count = np.array([float(self._count)])
         g, rotation = _inputs(steps, dts, w, power, count, p)
-        m, c = _lowpass_coefficients(steps, dts, w, rotation, f, p)
+        beta, c = _rest_lowpass_coefficients(steps, dts, w, a_kept, p)
+        self._rest_lowpass = beta[0] * self._rest_lowpass + c[0]
+        lowpass = self._rest_lowpass[None, :]
+        self._clock += dt
+        still = bool(_still(steps, w, a_kept, lowpass, p)[0])
+        if not still:
+            self._last_motion = self._clock
+        rest = still and self._clock - self._last_motion >= p.rest_time
+        self._rest_count += rest
+        gain = _rest_bias_gain(np.array([rest]), np.array([float(self._rest_count)]), dts, p)
+        self._rest_bias = (1.0 - gain[0]) * self._rest_bias + gain[0] * lowpass[0, :3]
+        m, c = _lowpass_coefficients(steps, dts, w, self._rest_bias[None, :], f, p)
         self._lowpass = m[0] @ self._lowpass + c[0]
         f = self._lowpass[None, :]
         m, c = _reference_coefficients(steps, g, rotation, f)
         self._reference = m[0] @ self._reference + c[0]
         m, c = _main_coefficients(steps, dts, g, rotation, f, self._reference[None, :])
+        _rest_coupling(m, c, gain, lowpass[:, :3])
         self._state = m[0] @ self._state + c[0]
         return float(_tilt(self._state[None, :3])[0])
 
@@ -374,12 +459,26 @@ class TiltKalman(_TiltEstimator):
         f, excess2 = _measurements(accel[kept], p)
         power = linear_recursion(*_power_coefficients(steps, dt, excess2, p))[:, 0]
         count = counts(steps)
-        g, rotation = _inputs(steps, dt, gyro[kept], power, count, p)
-        f = linear_recursion(*_lowpass_coefficients(steps, dt, gyro[kept], rotation, f, p))
+        w = gyro[kept]
+        g, rotation = _inputs(steps, dt, w, power, count, p)
+        beta, c = _rest_lowpass_coefficients(steps, dt, w, a[kept], p)
+        lowpass = _scalar_recursion(beta, c)
+        clock = np.cumsum(dt)
+        still = _still(steps, w, a[kept], lowpass, p)
+        last_motion = np.maximum.accumulate(np.where(still, -np.inf, clock))
+        rest = still & (clock - last_motion >= p.rest_time)
+        gain = _rest_bias_gain(rest, np.cumsum(rest).astype(float), dt, p)
+        c = gain[:, None] * lowpass[:, :3]
+        b0 = np.array([p.gyro_bias, 0.0, 0.0])
+        if len(c):
+            c[0] += (1.0 - gain[0]) * b0   # b_r(−1) = b₀
+        rest_bias = _scalar_recursion(1.0 - gain, c)
+        f = linear_recursion(*_lowpass_coefficients(steps, dt, w, rest_bias, f, p))
         reference = linear_recursion(*_reference_coefficients(steps, g, rotation, f))
         m, c = _main_coefficients(steps, dt, g, rotation, f, reference)
+        _rest_coupling(m, c, gain, lowpass[:, :3])
         if len(c):
-            c[0, 3] += p.gyro_bias  # x(0) = m(0)·x(−1) + c(0), x(−1) = (0, b₀)
+            c[0] += m[0, :, 3:] @ b0  # x(0) = m(0)·x(−1) + c(0), x(−1) = (0, b₀)
         state = linear_recursion(m, c)
         angle[kept] = _tilt(state[:, :3])
         bias[kept] = state[:, 3:]
