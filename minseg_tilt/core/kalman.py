@@ -71,6 +71,7 @@ from minseg_tilt.core.recursion import linear_recursion
 from minseg_tilt.core.scaling import SATURATION_FRACTION, STANDARD_GRAVITY
 from minseg_tilt.core.timing import classify_steps, is_finite, Step
 import numpy as np
+from scipy.linalg import lapack
 
 # MPU-6050 datasheet (PS-MPU-6000A rev 3.4): rate noise spectral density 0.005 °/s/√Hz,
 # accelerometer power spectral density 400 µg/√Hz.
@@ -307,8 +308,10 @@ def _rest_bias_gain(rest: np.ndarray, rest_count: np.ndarray, dt: np.ndarray,
 def _rest_coupling(m: np.ndarray, c: np.ndarray, gain: np.ndarray,
                    rate: np.ndarray) -> None:
     """Pull the bias rows of (m, c) to the low-passed rate at rest: b = (1 − g_r)·b + g_r·l_ω."""
-    m[:, 3:, :] *= (1.0 - gain)[:, None, None]
-    c[:, 3:] = (1.0 - gain)[:, None] * c[:, 3:] + gain[:, None] * rate
+    at_rest = np.flatnonzero(gain)
+    keep = (1.0 - gain[at_rest])[:, None]
+    m[at_rest, 3:, :] *= keep[:, :, None]
+    c[at_rest, 3:] = keep * c[at_rest, 3:] + gain[at_rest, None] * rate[at_rest]
 
 
 def _reference_coefficients(steps: np.ndarray, g: Gains, rotation: np.ndarray,
@@ -348,9 +351,19 @@ def _main_coefficients(steps: np.ndarray, dt: np.ndarray, g: Gains, rotation: np
 
 
 def _scalar_recursion(beta: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Return x with x(k) = β(k)·x(k−1) + c(k), x(−1) = 0, column by column; c (N, n)."""
-    return np.column_stack([linear_recursion(beta[:, None, None], c[:, i, None])[:, 0]
-                            for i in range(c.shape[1])]) if len(c) else np.zeros(c.shape)
+    """
+    Return x with x(k) = β(k)·x(k−1) + c(k), x(−1) = 0, for every column of c (N, n).
+
+    One bidiagonal system with n right-hand sides (LAPACK dtbtrs), as in linear_recursion.
+    """
+    if len(c) == 0:
+        return np.zeros(c.shape)
+    band = np.zeros((2, len(c)), order='F')
+    band[1, :-1] = -beta[1:]
+    x, info = lapack.dtbtrs(band, c, uplo='L', diag='U')
+    if info != 0:
+        raise np.linalg.LinAlgError(f'dtbtrs failed with info={info}')
+    return x
 
 
 def _tilt(u: np.ndarray) -> np.ndarray:
