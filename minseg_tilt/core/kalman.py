@@ -8,12 +8,13 @@ reads at rest, normalised), and b, the gyro bias (rad/s, three axes). The tilt a
 Model, per sample of spacing dt (s):
 
 * propagation with all three gyro axes (gravity-vector propagation, exact for any rotation):
-  u⁻ = A·u + dt·(b × ū), with A = exp(-[ω·dt]×) the rotation of the raw rate ω (rad/s);
+  u⁻ = A_r·u + dt·((b − b_r) × ū), with A_r = exp(−[(ω − b_r)·dt]×) the rotation of the
+  rate ω (rad/s) less the rest bias b_r (below, data only);
 * measurement: the specific force in g, a/g (not normalised: the average of a/g over a
   zero-mean vibration or push is the up direction, that of a/|a| is not), low-passed in an
   almost inertial frame before it is used: f = (1 − k)·A_r·f + k·a/g, k = 1 − exp(−dt/T_f),
   a first-order low pass of time constant T_f (s) whose state turns with the gyro rate less
-  the rest bias b_r (A_r = exp(−[(ω − b_r)·dt]×)), so the low pass delays only the specific
+  the rest bias (A_r), so the low pass delays only the specific
   force's change relative to the gyro-propagated frame (pushes, taps, vibration), not the
   body's rotation; â = f = u + noise;
 * correction: u = u⁻ + g₁·e and b = b + g₂·(ū × e), e = â − u⁻;
@@ -36,7 +37,7 @@ would put the pre-filter's lag inside the bias loop, which the benchmark shows t
 the configuration nor a rest removes makes f lag the up direction by about T_f·(b × u), a
 tilt error of about T_f·b_x (rad) on a sensor that never rests.
 
-ū is a reference up direction from a bias-free stage (the same propagation of the raw rate
+ū is a reference up direction from a stage without the learned bias (the propagation A_r
 with a scalar Kalman gain, on â): it linearises the bias term, so both stages are linear
 recursions with coefficients that depend on the data only. That makes the batch a few exact
 banded triangular solves (LAPACK dtbtrs) instead of a Python loop, and lets the per-sample
@@ -240,22 +241,22 @@ def _saturated(gyro: np.ndarray, p: KalmanParams) -> np.ndarray:
     return np.any(np.abs(gyro) >= p.gyro_full_scale * SATURATION_FRACTION, axis=1)
 
 
-def _inputs(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray, power: np.ndarray,
-            count: np.ndarray, p: KalmanParams) -> tuple[Gains, np.ndarray]:
-    """Return the gains and the gyro rotations exp(−[ω·dt]×) (zero on seeds) of both stages."""
+def _inputs(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray, rest_bias: np.ndarray,
+            power: np.ndarray, count: np.ndarray, p: KalmanParams) -> tuple[Gains, np.ndarray]:
+    """Return the gains and the rotations A_r = exp(−[(ω − b_r)·dt]×) (zero on seeds)."""
     g = gains(dt, power, _saturated(gyro, p), count, p)
-    rotation = rotations(-gyro * dt[:, None])
+    rotation = rotations(-(gyro - rest_bias) * dt[:, None])
     rotation[steps != Step.OK] = 0.0
     return g, rotation
 
 
 def _lowpass_coefficients(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray,
-                          rest_bias: np.ndarray, specific_force: np.ndarray,
+                          rotation: np.ndarray, specific_force: np.ndarray,
                           p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
     """
     Return (m, c) of the pre-filter f(k) = (1 − k)·A₀·f(k−1) + k·a/g, k = 1 − e^(−dt/T_f).
 
-    A₀ = exp(−[(ω − b_r)·dt]×) turns with the gyro rate less the rest bias b_r (N, 3) rad/s.
+    A_r = exp(−[(ω − b_r)·dt]×) turns with the gyro rate less the rest bias b_r (rad/s).
     A clipped rate (Task 7) says nothing about the rotation: the pre-filter restarts from a/g
     there (k = 1).
     """
@@ -263,7 +264,6 @@ def _lowpass_coefficients(steps: np.ndarray, dt: np.ndarray, gyro: np.ndarray,
         return np.zeros((len(dt), 3, 3)), specific_force
     ok = (steps == Step.OK) & ~_saturated(gyro, p)
     k = np.where(ok, -np.expm1(-dt / p.accel_lowpass_time), 1.0)
-    rotation = rotations(-(gyro - rest_bias) * dt[:, None])
     return (1.0 - k)[:, None, None] * rotation, k[:, None] * specific_force
 
 
@@ -322,9 +322,13 @@ def _reference_coefficients(steps: np.ndarray, g: Gains, rotation: np.ndarray,
 
 
 def _main_coefficients(steps: np.ndarray, dt: np.ndarray, g: Gains, rotation: np.ndarray,
-                       direction: np.ndarray,
-                       reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return (m, c) of the state (u, b) given the reference up direction ū."""
+                       direction: np.ndarray, reference: np.ndarray,
+                       rest_bias: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return (m, c) of the state (u, b) given the reference up direction ū.
+
+    A_r turns with ω − b_r, so the propagation is u⁻ = A_r·u + dt·((b − b_r) × ū).
+    """
     n = len(dt)
     g1 = np.where(steps == Step.OK, g.angle, 1.0)[:, None, None]
     g2 = np.where(steps == Step.OK, g.bias, 0.0)[:, None, None]
@@ -345,8 +349,9 @@ def _main_coefficients(steps: np.ndarray, dt: np.ndarray, g: Gains, rotation: np
     for i in range(3, 6):
         m[:, i, i] += diagonal
     c = np.empty((n, 6))
-    c[:, :3] = g1[:, :, 0] * direction
-    c[:, 3:] = g2[:, :, 0] * np.cross(ref, direction)
+    known = dt[:, None] * np.cross(ref, rest_bias)   # −dt·(b_r × ū), in u⁻
+    c[:, :3] = g1[:, :, 0] * direction + (1.0 - g1[:, :, 0]) * known
+    c[:, 3:] = g2[:, :, 0] * np.cross(ref, direction - known)
     return m, c
 
 
@@ -424,7 +429,6 @@ class TiltKalman(_TiltEstimator):
         power = np.array([self._power])
         self._count = 1 if kind != Step.OK else self._count + 1
         count = np.array([float(self._count)])
-        g, rotation = _inputs(steps, dts, w, power, count, p)
         beta, c = _rest_lowpass_coefficients(steps, dts, w, a_kept, p)
         self._rest_lowpass = beta[0] * self._rest_lowpass + c[0]
         lowpass = self._rest_lowpass[None, :]
@@ -436,12 +440,15 @@ class TiltKalman(_TiltEstimator):
         self._rest_count += rest
         gain = _rest_bias_gain(np.array([rest]), np.array([float(self._rest_count)]), dts, p)
         self._rest_bias = (1.0 - gain[0]) * self._rest_bias + gain[0] * lowpass[0, :3]
-        m, c = _lowpass_coefficients(steps, dts, w, self._rest_bias[None, :], f, p)
+        rest_bias = self._rest_bias[None, :]
+        g, rotation = _inputs(steps, dts, w, rest_bias, power, count, p)
+        m, c = _lowpass_coefficients(steps, dts, w, rotation, f, p)
         self._lowpass = m[0] @ self._lowpass + c[0]
         f = self._lowpass[None, :]
         m, c = _reference_coefficients(steps, g, rotation, f)
         self._reference = m[0] @ self._reference + c[0]
-        m, c = _main_coefficients(steps, dts, g, rotation, f, self._reference[None, :])
+        m, c = _main_coefficients(steps, dts, g, rotation, f, self._reference[None, :],
+                                  rest_bias)
         _rest_coupling(m, c, gain, lowpass[:, :3])
         self._state = m[0] @ self._state + c[0]
         return float(_tilt(self._state[None, :3])[0])
@@ -473,7 +480,6 @@ class TiltKalman(_TiltEstimator):
         power = linear_recursion(*_power_coefficients(steps, dt, excess2, p))[:, 0]
         count = counts(steps)
         w = gyro[kept]
-        g, rotation = _inputs(steps, dt, w, power, count, p)
         beta, c = _rest_lowpass_coefficients(steps, dt, w, a[kept], p)
         lowpass = _scalar_recursion(beta, c)
         clock = np.cumsum(dt)
@@ -486,9 +492,10 @@ class TiltKalman(_TiltEstimator):
         if len(c):
             c[0] += (1.0 - gain[0]) * b0   # b_r(−1) = b₀
         rest_bias = _scalar_recursion(1.0 - gain, c)
-        f = linear_recursion(*_lowpass_coefficients(steps, dt, w, rest_bias, f, p))
+        g, rotation = _inputs(steps, dt, w, rest_bias, power, count, p)
+        f = linear_recursion(*_lowpass_coefficients(steps, dt, w, rotation, f, p))
         reference = linear_recursion(*_reference_coefficients(steps, g, rotation, f))
-        m, c = _main_coefficients(steps, dt, g, rotation, f, reference)
+        m, c = _main_coefficients(steps, dt, g, rotation, f, reference, rest_bias)
         _rest_coupling(m, c, gain, lowpass[:, :3])
         if len(c):
             c[0] += m[0, :, 3:] @ b0  # x(0) = m(0)·x(−1) + c(0), x(−1) = (0, b₀)
