@@ -1,7 +1,9 @@
 """Run nodes the Jazzy way: clean Ctrl-C, a clear message instead of a traceback."""
 
 from collections.abc import Callable, Sequence
+import signal
 import sys
+import threading
 
 import rclpy
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
@@ -9,6 +11,7 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 # The EventsExecutor of this rclpy build busy-loops when spun without a timeout.
 SPIN_TIMEOUT = 0.1  # s
@@ -23,8 +26,13 @@ def spin_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None =
 
     Return the process exit code: 0 after Ctrl-C or shutdown, 2 when a node refuses to
     start (a bad parameter value, e.g. from ``--params-file``), with the reason on stderr.
+    SIGINT and SIGTERM only set a flag the spin loop checks every SPIN_TIMEOUT s: raised
+    as KeyboardInterrupt inside a callback, the executor would log it as a callback failure.
     """
-    rclpy.init(args=args)
+    stop = threading.Event()
+    previous = {signum: signal.signal(signum, lambda *_: stop.set())
+                for signum in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[Node] = []
     executor = None
     try:
@@ -36,9 +44,9 @@ def spin_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None =
         executor = EventsExecutor()
         for node in nodes:
             executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     finally:
         if executor is not None:
@@ -46,6 +54,8 @@ def spin_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None =
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     return 0
 
 
