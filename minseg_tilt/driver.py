@@ -31,7 +31,8 @@ READ_SIZE = 4096  # bytes taken per read at most
 
 SPECS = (
     Spec('port', '/dev/ttyACM0', 'Serial device of the MinSeg (a symlink is fine)'),
-    Spec('baud', 115200, 'Serial baud rate', 'bit/s', (300, 4_000_000)),
+    Spec('baud', 250000, 'Serial baud rate (the shipped firmware streams at 250000)', 'bit/s',
+         (300, 4_000_000)),
     Spec('protocol', 'auto', 'Wire format; auto decides per frame or line', choices=PROTOCOLS),
     Spec('gyro_full_scale_dps', 250, 'Gyro full scale configured on the MPU-6050', 'deg/s',
          choices=GYRO_FULL_SCALES_DPS),
