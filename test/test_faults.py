@@ -345,7 +345,7 @@ BAD_DRIVER_VALUES = [
     ('no_such_parameter', 1),
 ]
 GOOD_DRIVER_VALUES = [('frame_id', 'imu_link'), ('angular_velocity_stddev', 0.002),
-                      ('baud', 115200), ('protocol', 'binary'), ('reconnect_period', 0.02)]
+                      ('baud', 250000), ('protocol', 'binary'), ('reconnect_period', 0.02)]
 BAD_ESTIMATOR_VALUES = [('alpha', math.nan), ('alpha', 1.5), ('alpha', 'high'), ('alpha', 1),
                         ('max_gap', 0.0), ('gyro_bias', math.inf), ('sample_time', -0.04),
                         ('accel_bias_y', [1.0, 2.0])]
@@ -384,5 +384,5 @@ def test_parameter_abuse_is_refused_with_reasons_and_no_sample_is_lost(ros, boar
     assert driver.parser.counters.frames == streamer.written == len(received)
     assert driver.parser.counters.samples_lost == 0 and driver.connected
     assert node.received == streamer.written and node.estimator.skipped.total == 0
-    assert driver.get_parameter('baud').value == 115200
+    assert driver.get_parameter('baud').value == 250000
     assert node.get_parameter('alpha').value == 0.98
