@@ -29,6 +29,7 @@ import threading
 import time
 
 from minseg_tilt.core.estimators import AccelTilt, ComplementaryFilter, GyroIntegrator
+from minseg_tilt.core.kalman import TiltKalman
 from minseg_tilt.core.protocol import encode_frame, RawSample
 from minseg_tilt.pty_board import PtyBoard
 import numpy as np
@@ -234,7 +235,7 @@ def run_floor(rate: float, duration: float, work: pathlib.Path) -> dict:
 
 
 def batch_replay(samples: int = 3_600_000) -> dict:
-    """Time a one-hour 1 kHz recording through the three estimators' batch methods."""
+    """Time a one-hour 1 kHz recording through every estimator's batch method."""
     rng = np.random.default_rng(1)
     t = 1000.0 + np.arange(samples) * 1e-3 + rng.uniform(0, 2e-5, samples)
     angle = 0.4 * np.sin(2 * np.pi * 0.2 * t)
@@ -244,7 +245,7 @@ def batch_replay(samples: int = 3_600_000) -> dict:
     accel = np.column_stack([np.zeros(samples), 9.81 * np.sin(angle), 9.81 * np.cos(angle)])
     accel += rng.normal(0, 0.04, accel.shape)
     seconds = {}
-    for estimator in (GyroIntegrator, AccelTilt, ComplementaryFilter):
+    for estimator in (GyroIntegrator, AccelTilt, ComplementaryFilter, TiltKalman):
         start = time.perf_counter()
         estimator.batch(t, gyro, accel)
         seconds[estimator.__name__] = round(time.perf_counter() - start, 3)
