@@ -153,6 +153,9 @@ class DriverNode(Node):
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.publisher = self.create_publisher(Imu, 'imu/data_raw', qos_profile_sensor_data)
+        # In-process consumers of every published sample, called as (stamp s, gyro rad/s,
+        # accel m/s²) on the reader thread: how ``pipeline`` feeds its estimators.
+        self.listeners: list = []
         self._reader = threading.Thread(target=self._read_forever, name='minseg_serial',
                                         daemon=True)
         self.context.on_shutdown(self._stop.set)  # Ctrl-C: the reader stops first
@@ -269,7 +272,12 @@ class DriverNode(Node):
         try:
             for sample in samples:
                 stamp = self.clock.stamp(arrival, sample.t_us)
-                self.publisher.publish(conversion.message(sample, stamp))
+                msg = conversion.message(sample, stamp)
+                self.publisher.publish(msg)
+                if self.listeners:
+                    w, a = msg.angular_velocity, msg.linear_acceleration
+                    for listener in self.listeners:
+                        listener(stamp, (w.x, w.y, w.z), (a.x, a.y, a.z))
         except _rclpy.RCLError:
             if self.context.ok():
                 raise

@@ -2,6 +2,7 @@
 
 import dataclasses
 import struct
+import threading
 import time
 
 from minseg_tilt.core.estimators import EstimatorParams, PARAMETER_RANGES
@@ -83,9 +84,10 @@ class EstimatorNode(Node):
     """
 
     def __init__(self, node_name: str, estimator_class, topic: str,
-                 specs=BIAS_AND_TIMING_SPECS, **kwargs) -> None:
+                 specs=BIAS_AND_TIMING_SPECS, *, subscribe: bool = True, **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         self._specs = tuple(specs)
+        self._lock = threading.Lock()  # samples may come from the driver's reader thread
         values = declare_all(self, self._specs)
         self.estimator = estimator_class(self._params(values))
         self.received = 0
@@ -94,11 +96,9 @@ class EstimatorNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._publisher = self.create_publisher(Float64, topic, TILT_QOS)
         self._output = Float64()  # refilled per sample: publish serialises it at once
-        if type(self)._on_imu is EstimatorNode._on_imu:  # the fast path: no Imu built
+        if subscribe:  # else the samples come through on_sample (the pipeline's driver)
             self.create_subscription(Imu, 'imu/data_raw', self._on_serialized_imu, IMU_QOS,
                                      raw=True)
-        else:  # a subclass that reads more of the message gets it whole
-            self.create_subscription(Imu, 'imu/data_raw', self._count_and_handle, IMU_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.diagnostics = DiagnosticsPublisher(self, self.diagnose)
 
@@ -121,7 +121,9 @@ class EstimatorNode(Node):
         return SetParametersResult(successful=reason is None, reason=reason or '')
 
     def _apply_parameters(self, parameters) -> None:
-        self.estimator.params = self._params(self._current_values())
+        params = self._params(self._current_values())
+        with self._lock:
+            self.estimator.params = params
 
     @property
     def published(self) -> int:
@@ -129,17 +131,13 @@ class EstimatorNode(Node):
         return self.received - self.estimator.skipped.total
 
     def _on_serialized_imu(self, data: bytes) -> None:
-        self.received += 1
-        self._estimate(*imu_sample(data))
+        self.on_sample(*imu_sample(data))
 
-    def _count_and_handle(self, msg: Imu) -> None:
-        self.received += 1
-        self._on_imu(msg)
-
-    def _on_imu(self, msg: Imu) -> None:
-        """Estimate from one message; a subclass may override it to read more fields."""
-        w, a = msg.angular_velocity, msg.linear_acceleration
-        self._estimate(seconds(msg.header.stamp), (w.x, w.y, w.z), (a.x, a.y, a.z))
+    def on_sample(self, t: float, gyro, accel) -> None:
+        """Estimate from one sample: stamp t (s), gyro (rad/s), accel (m/s²), body frame."""
+        with self._lock:
+            self.received += 1
+            self._estimate(t, gyro, accel)
 
     def _estimate(self, t: float, gyro, accel) -> None:
         angle = self.estimator.update(t, gyro, accel)
@@ -148,7 +146,8 @@ class EstimatorNode(Node):
             self._publisher.publish(self._output)
 
     def _on_reset(self, request, response):
-        self.estimator.reset()
+        with self._lock:
+            self.estimator.reset()
         response.success = True
         response.message = 'estimate restarted'
         return response

@@ -20,9 +20,9 @@ START_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException,
                 ParameterException, ValueError)
 
 
-def spin_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
+def spin_nodes(make_nodes: Callable[[], Sequence[Node]], args: list[str] | None = None) -> int:
     """
-    Start the nodes made by ``factories`` in one EventsExecutor and spin until shutdown.
+    Start the nodes ``make_nodes()`` returns in one EventsExecutor and spin until shutdown.
 
     Return the process exit code: 0 after Ctrl-C or shutdown, 2 when a node refuses to
     start (a bad parameter value, e.g. from ``--params-file``), with the reason on stderr.
@@ -37,7 +37,7 @@ def spin_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None =
     executor = None
     try:
         try:
-            nodes = [factory() for factory in factories]
+            nodes = list(make_nodes())
         except START_ERRORS as error:
             print(f'minseg_tilt: cannot start: {error}', file=sys.stderr)
             return 2
@@ -62,5 +62,5 @@ def spin_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None =
 def main_for(factory: Callable[[], Node]) -> Callable[[list[str] | None], None]:
     """Return a console-script ``main(args=None)`` that spins one node."""
     def main(args: list[str] | None = None) -> None:
-        sys.exit(spin_nodes([factory], args))
+        sys.exit(spin_nodes(lambda: [factory()], args))
     return main
