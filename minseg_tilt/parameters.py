@@ -24,7 +24,10 @@ class Spec:
     def descriptor(self) -> ParameterDescriptor:
         """Return the ParameterDescriptor that ``ros2 param describe`` shows."""
         text = f'{self.description} [{self.unit}]' if self.unit else self.description
-        descriptor = ParameterDescriptor(description=text, read_only=self.read_only)
+        # rclpy's own type check gives a reason that does not name the parameter: the type
+        # is checked by :meth:`problem` instead, in every node's on-set callback.
+        descriptor = ParameterDescriptor(description=text, read_only=self.read_only,
+                                         dynamic_typing=True)
         if self.limits is not None:
             low, high = self.limits
             if isinstance(self.default, float):
@@ -38,18 +41,33 @@ class Spec:
         return descriptor
 
     def problem(self, value: Any) -> str | None:
-        """Return why ``value`` is not allowed beyond type and range, or None."""
+        """Return why ``value`` is not allowed (type or choice), or None; rclpy checks ranges."""
+        expected = type(self.default)
+        if type(value) is not expected:
+            hint = f' (write {float(value)!r})' if expected is float and type(value) is int else ''
+            return (f'{self.name} must be of type {_TYPE_NAMES[expected]}{self._allowed()}, '
+                    f'got {_TYPE_NAMES.get(type(value), type(value).__name__)} {value!r}{hint}')
         if self.choices is not None and value not in self.choices:
             return f'{self.name} must be one of {", ".join(map(str, self.choices))}; got {value!r}'
         return None
+
+    def _allowed(self) -> str:
+        if self.limits is not None:
+            return f' in [{self.limits[0]}, {self.limits[1]}]'
+        if self.choices is not None:
+            return ' (one of ' + ', '.join(map(str, self.choices)) + ')'
+        return ''
+
+
+_TYPE_NAMES = {bool: 'bool', int: 'integer', float: 'double', str: 'string', list: 'array'}
 
 
 def declare_all(node: Node, specs: Sequence[Spec]) -> dict[str, Any]:
     """
     Declare every spec on ``node`` and return the values it starts with.
 
-    A start-up value (``-p`` or ``--params-file``) of the wrong type or out of range makes
-    rclpy raise; one that breaks ``choices`` raises ValueError with the reason. Either way
+    A start-up value (``-p`` or ``--params-file``) out of range makes rclpy raise; one of
+    the wrong type or not among ``choices`` raises ValueError with the reason. Either way
     the node does not start with a bad value.
     """
     values = {}

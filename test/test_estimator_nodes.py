@@ -206,3 +206,18 @@ def test_complementary_options_switched_on_live_reach_the_filter(ros):
     assert node.estimator.params == params
     np.testing.assert_allclose([m.data for m in received],
                                ComplementaryFilter.batch(t, gyro, accel, params), atol=1e-12)
+
+
+@pytest.mark.parametrize('value,words', [
+    (1, ['alpha', 'double', '[0.0, 1.0]', 'integer', 'write 1.0']),
+    ('high', ['alpha', 'double', '[0.0, 1.0]', 'string']),
+    (True, ['alpha', 'double', 'bool']),
+])
+def test_wrong_type_is_refused_with_a_reason_naming_the_parameter_and_range(ros, value, words):
+    node = ros.start(ComplementaryEstimatorNode)
+    result = ros.set_parameters('complementary_estimator', [Parameter('alpha', value=value)])[0]
+    assert not result.successful
+    for word in words:
+        assert word in result.reason
+    assert node.get_parameter('alpha').type_ == Parameter.Type.DOUBLE
+    assert node.estimator.params.alpha == 0.98
