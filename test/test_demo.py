@@ -4,7 +4,11 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
+
+from minseg_tilt.core.protocol import encode_frame, RawSample
+from minseg_tilt.pty_board import PtyBoard
 
 
 def test_demo_runs_the_pipeline_and_reports_rms_errors_and_a_plot(tmp_path):
@@ -37,3 +41,31 @@ def test_ctrl_c_ends_the_demo_cleanly_with_the_plot_written(tmp_path):
     assert demo.returncode == 0, output
     assert 'Traceback' not in output
     assert 'plot written' in output and (tmp_path / 'demo.png').is_file()
+
+
+def test_demo_on_a_board_port_shows_the_estimates_without_truth(tmp_path):
+    with PtyBoard(link=str(tmp_path / 'board')) as board:
+        stop = threading.Event()
+
+        def stream() -> None:  # a board lying flat with the lab's 70-count gyro bias
+            k = 0
+            while not stop.wait(0.02):
+                board.write(encode_frame(RawSample(accel=(0, 0, 8192), gyro=(70, 0, 0),
+                                                   seq=k % 65536, t_us=20_000 * k)))
+                k += 1
+        writer = threading.Thread(target=stream, daemon=True)
+        writer.start()
+        try:
+            run = subprocess.run(
+                [sys.executable, '-m', 'minseg_tilt.demo', '--port', board.link,
+                 '--rate', '50', '--duration', '10', '--out', str(tmp_path / 'out')],
+                capture_output=True, text=True, timeout=120)
+        finally:
+            stop.set()
+            writer.join()
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert 'real board on' in run.stdout
+    counts = dict(part.split() for part in
+                  run.stdout.split('samples received: ')[1].splitlines()[0].split(', '))
+    assert counts['truth'] == '0' and int(counts['complementary']) > 100, counts
+    assert (tmp_path / 'out' / 'demo.png').is_file()
