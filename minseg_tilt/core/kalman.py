@@ -68,7 +68,7 @@ import dataclasses
 import math
 
 from minseg_tilt.core.estimators import _TiltEstimator
-from minseg_tilt.core.recursion import linear_recursion
+from minseg_tilt.core.recursion import CHUNK, linear_recursion
 from minseg_tilt.core.scaling import SATURATION_FRACTION, STANDARD_GRAVITY
 from minseg_tilt.core.timing import classify_steps, is_finite, Step
 import numpy as np
@@ -190,28 +190,21 @@ def rotations(phi: np.ndarray) -> np.ndarray:
     safe = np.where(small, 1.0, np.sqrt(theta2))
     s = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
     c = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    out = c[:, None, None] * (phi[:, :, None] * phi[:, None, :])
+    # the entry [k, i, j] is stored at [i, j, k]: every entry's series is contiguous
+    components = np.ascontiguousarray(phi.T)
+    out = np.multiply(c, components[:, None] * components[None, :])
     diagonal = 1.0 - c * theta2
-    sx, sy, sz = (s[:, None] * phi).T
-    out[:, 0, 0] += diagonal
-    out[:, 1, 1] += diagonal
-    out[:, 2, 2] += diagonal
-    out[:, 0, 1] -= sz
-    out[:, 1, 0] += sz
-    out[:, 0, 2] += sy
-    out[:, 2, 0] -= sy
-    out[:, 1, 2] -= sx
-    out[:, 2, 1] += sx
-    return out
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Return [v]× (N, 3, 3) for vectors v (N, 3)."""
-    out = np.zeros((len(v), 3, 3))
-    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
-    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
-    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
-    return out
+    sx, sy, sz = s * components
+    out[0, 0] += diagonal
+    out[1, 1] += diagonal
+    out[2, 2] += diagonal
+    out[0, 1] -= sz
+    out[1, 0] += sz
+    out[0, 2] += sy
+    out[2, 0] -= sy
+    out[1, 2] -= sx
+    out[2, 1] += sx
+    return out.transpose(2, 0, 1)
 
 
 def _measurements(accel: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
@@ -321,38 +314,56 @@ def _reference_coefficients(steps: np.ndarray, g: Gains, rotation: np.ndarray,
     return (1.0 - k)[:, None, None] * rotation, k[:, None] * direction
 
 
-def _main_coefficients(steps: np.ndarray, dt: np.ndarray, g: Gains, rotation: np.ndarray,
-                       direction: np.ndarray, reference: np.ndarray,
+def _main_coefficients(ok: np.ndarray, dt: np.ndarray, angle_gain: np.ndarray,
+                       bias_gain: np.ndarray, rotation: np.ndarray, direction: np.ndarray,
+                       reference: np.ndarray,
                        rest_bias: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     Return (m, c) of the state (u, b) given the reference up direction ū.
 
+    ``ok`` is True on an integrated step (not a seed), dt the step (s), angle_gain g₁ and
+    bias_gain g₂ (1/s) the gains, rotation A_r, direction â (g), rest_bias b_r (rad/s).
     A_r turns with ω − b_r, so the propagation is u⁻ = A_r·u + dt·((b − b_r) × ū).
     """
-    n = len(dt)
-    g1 = np.where(steps == Step.OK, g.angle, 1.0)[:, None, None]
-    g2 = np.where(steps == Step.OK, g.bias, 0.0)[:, None, None]
-    ref = reference / np.sqrt(np.einsum('ij,ij->i', reference, reference))[:, None]
-    rx, ry, rz = (ref[:, i, None] for i in range(3))
-    a0, a1, a2 = rotation[:, 0], rotation[:, 1], rotation[:, 2]
-    m = np.empty((n, 6, 6))
-    np.multiply(1.0 - g1, rotation, out=m[:, :3, :3])
-    m[:, :3, 3:] = -((1.0 - g1) * dt[:, None, None]) * _skew(ref)
+    g1 = np.where(ok, angle_gain, 1.0)
+    g2 = np.where(ok, bias_gain, 0.0)
+    keep = 1.0 - g1
+    # components first (index [i, k] or [i, j, k]): every entry's series is contiguous
+    a = rotation.transpose(1, 2, 0)
+    reference = np.ascontiguousarray(reference.T)
+    ref = reference / np.sqrt(reference[0] ** 2 + reference[1] ** 2 + reference[2] ** 2)
+    rx, ry, rz = ref
+    m = np.empty((6, 6, len(dt)))
+    np.multiply(keep, a, out=m[:3, :3])
+    # −(1 − g₁)·dt·[ū]×
+    s = keep * dt
+    sx, sy, sz = s * rx, s * ry, s * rz
+    m[0, 3], m[0, 4], m[0, 5] = 0.0, sz, -sy
+    m[1, 3], m[1, 4], m[1, 5] = -sz, 0.0, sx
+    m[2, 3], m[2, 4], m[2, 5] = sy, -sx, 0.0
     # −g₂·[ū]×·A, row by row: [ū]× A = (ū_y·A₂ − ū_z·A₁, ū_z·A₀ − ū_x·A₂, ū_x·A₁ − ū_y·A₀)
-    h = -g2[:, :, 0]
-    m[:, 3, :3] = h * (ry * a2 - rz * a1)
-    m[:, 4, :3] = h * (rz * a0 - rx * a2)
-    m[:, 5, :3] = h * (rx * a1 - ry * a0)
+    h = -g2
+    m[3, :3] = h * (ry * a[2] - rz * a[1])
+    m[4, :3] = h * (rz * a[0] - rx * a[2])
+    m[5, :3] = h * (rx * a[1] - ry * a[0])
     # I + g₂·dt·[ū]×², [ū]×² = ūūᵀ − I for the unit ū
-    np.multiply((g2 * dt[:, None, None]), ref[:, :, None] * ref[:, None, :], out=m[:, 3:, 3:])
-    diagonal = 1.0 - g2[:, 0, 0] * dt
+    np.multiply(g2 * dt, ref[:, None] * ref[None, :], out=m[3:, 3:])
+    diagonal = 1.0 - g2 * dt
     for i in range(3, 6):
-        m[:, i, i] += diagonal
-    c = np.empty((n, 6))
-    known = dt[:, None] * np.cross(ref, rest_bias)   # −dt·(b_r × ū), in u⁻
-    c[:, :3] = g1[:, :, 0] * direction + (1.0 - g1[:, :, 0]) * known
-    c[:, 3:] = g2[:, :, 0] * np.cross(ref, direction - known)
-    return m, c
+        m[i, i] += diagonal
+    # −dt·(b_r × ū) = dt·(ū × b_r), the known part of u⁻
+    known = dt * _cross(ref, rest_bias.T)
+    c = np.empty((6, len(dt)))
+    c[:3] = g1 * direction.T + keep * known
+    c[3:] = g2 * _cross(ref, direction.T - known)
+    return m.transpose(2, 0, 1), c.T
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Return the cross products u × v (3, N) of vectors u and v given as components (3, N)."""
+    return np.stack([u[1] * v[2] - u[2] * v[1],
+                     u[2] * v[0] - u[0] * v[2],
+                     u[0] * v[1] - u[1] * v[0]])
 
 
 def _scalar_recursion(beta: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -447,8 +458,8 @@ class TiltKalman(_TiltEstimator):
         f = self._lowpass[None, :]
         m, c = _reference_coefficients(steps, g, rotation, f)
         self._reference = m[0] @ self._reference + c[0]
-        m, c = _main_coefficients(steps, dts, g, rotation, f, self._reference[None, :],
-                                  rest_bias)
+        m, c = _main_coefficients(steps == Step.OK, dts, g.angle, g.bias, rotation, f,
+                                  self._reference[None, :], rest_bias)
         _rest_coupling(m, c, gain, lowpass[:, :3])
         self._state = m[0] @ self._state + c[0]
         return float(_tilt(self._state[None, :3])[0])
@@ -495,11 +506,18 @@ class TiltKalman(_TiltEstimator):
         g, rotation = _inputs(steps, dt, w, rest_bias, power, count, p)
         f = linear_recursion(*_lowpass_coefficients(steps, dt, w, rotation, f, p))
         reference = linear_recursion(*_reference_coefficients(steps, g, rotation, f))
-        m, c = _main_coefficients(steps, dt, g, rotation, f, reference, rest_bias)
-        _rest_coupling(m, c, gain, lowpass[:, :3])
-        if len(c):
-            c[0] += m[0, :, 3:] @ b0  # x(0) = m(0)·x(−1) + c(0), x(−1) = (0, b₀)
-        state = linear_recursion(m, c)
+        ok = steps == Step.OK
+        state = np.empty((len(kept), 6))
+        previous = np.concatenate([np.zeros(3), b0])   # x(−1) = (0, b₀)
+        # in chunks, so that the (chunk, 6, 6) coefficients stay in the processor's cache
+        for start in range(0, len(kept), CHUNK):
+            part = slice(start, start + CHUNK)
+            m, c = _main_coefficients(ok[part], dt[part], g.angle[part], g.bias[part],
+                                      rotation[part], f[part], reference[part],
+                                      rest_bias[part])
+            _rest_coupling(m, c, gain[part], lowpass[part, :3])
+            state[part] = linear_recursion(m, c, previous)
+            previous = state[part][-1]
         angle[kept] = _tilt(state[:, :3])
         bias[kept] = state[:, 3:]
         return angle, bias
