@@ -8,11 +8,20 @@ into the bag's metadata, so ``ros2 bag info``, ``ros2 bag play`` and any rosbag2
 accept it. Stamps are the receive times, as ``ros2 bag record`` writes them. A progress
 line shows the messages per topic and the bag's size; Ctrl-C or SIGTERM closes the bag
 cleanly.
+
+Crash safety: every ``--flush-period`` seconds (default 1 s) what was received goes to the
+disk and is fsync'ed: the MCAP chunk in progress is closed and written (a chunk stands
+alone, so a file cut after it keeps it), the sqlite3 transaction is committed (rollback
+journal, synchronous=FULL). A kill at any instant, or a power loss, so loses at most the
+messages of the last period; ``analyze`` reads such a bag as it is and ``reindex`` gives it
+its summary and metadata.yaml back. A write error (disk full, file size limit) ends the
+recording with one line naming the bag and what it kept.
 """
 
 import argparse
 import datetime
 import importlib
+import os
 import pathlib
 import queue
 import signal
@@ -28,16 +37,20 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import get_typestore, Stores
 
 DEFAULT_TOPICS = ('imu/data_raw', 'tilt/gyro', 'tilt/accel', 'tilt/complementary',
                   'tilt/kalman', 'tilt/truth')
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
-BAG_VERSION = 8  # the rosbag2 metadata version of ROS 2 Jazzy
+BAG_VERSION = 9  # the metadata version Jazzy's rosbag2 writes (BagMetadata::version)
+DEFAULT_FLUSH_PERIOD = 1.0  # s between flushes to the disk
+FLUSH_BUDGET = 0.9  # a message is flushed within this share of the period after it came;
+# the rest of the period is left for the write and fsync themselves
 DISCOVERY_PERIOD = 0.2  # s between looks for publishers of the topics not yet subscribed
 PROGRESS_PERIOD = 0.5  # s between progress lines
 SUBSCRIPTION_DEPTH = 1000
+_FLUSH = object()  # the writer thread's own job: flush now
 
 
 def message_class(type_name: str):
@@ -77,25 +90,39 @@ def subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
+class BagWriteError(Exception):
+    """Writing the bag failed; the message names the bag, the error and what was kept."""
+
+
 class BagWriter:
     """
     A rosbag2 being written, one connection per topic, by a thread of its own.
 
     Every storage call happens on that thread (sqlite3 connections belong to the thread that
-    made them), so any thread may add topics and write; ``close`` drains what is queued,
-    finishes the storage file and writes metadata.yaml.
+    made them), so any thread may add topics and write. With ``flush_period`` > 0 s, a
+    message is on disk (fsync'ed) at most ``FLUSH_BUDGET * flush_period`` s after the
+    thread took it; 0 flushes only at ``close``. ``close`` drains what is queued, finishes
+    the storage file and writes metadata.yaml.
     """
 
-    def __init__(self, path: str | pathlib.Path, storage: str = 'mcap') -> None:
+    def __init__(self, path: str | pathlib.Path, storage: str = 'mcap',
+                 flush_period: float = DEFAULT_FLUSH_PERIOD) -> None:
         self.path = pathlib.Path(path)
+        self.storage = storage
+        self.flush_period = flush_period
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
         self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=STORAGES[storage])
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._connections: dict[str, object] = {}
         self.counts: dict[str, int] = {}
         self.data_bytes = 0  # serialized message bytes written
+        self.kept = 0  # messages on disk at the last flush
+        self.kept_span_ns: tuple[int, int] | None = None  # their first and last stamp
+        self.flushes: list[float] = []  # s each flush took (write + fsync)
         self.error: BaseException | None = None
         self.closed = False
+        self._written = 0
+        self._span_ns: tuple[int, int] | None = None
         opened = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(opened,), name='bag-writer',
                                         daemon=True)
@@ -107,21 +134,62 @@ class BagWriter:
     def _run(self, opened: threading.Event) -> None:
         try:
             self._writer.open()
+            if self.storage == 'sqlite3':
+                self._writer.storage.conn.execute('PRAGMA synchronous = FULL')
+            _fsync_folder(self.path)
         except Exception as error:  # noqa: BLE001 - reported to the constructor's caller
             self.error = error
             opened.set()
             return
         opened.set()
+        deadline = None  # monotonic s by which the unflushed messages must be on disk
         while True:
-            job = self._queue.get()
+            job = _FLUSH
+            if deadline is None or time.monotonic() < deadline:
+                try:
+                    job = self._queue.get(
+                        timeout=None if deadline is None else deadline - time.monotonic())
+                except queue.Empty:
+                    pass
             if job is None:
                 break
-            if self.error is None:
-                try:
-                    job()
-                except Exception as error:  # noqa: BLE001 - kept; close() raises it
-                    self.error = error
-        self._writer.close()
+            if self.error is not None:
+                continue
+            try:
+                self.flush() if job is _FLUSH else job()
+            except Exception as error:  # noqa: BLE001 - kept; close() raises it
+                self.error = error
+                continue
+            if job is _FLUSH:
+                deadline = None
+            elif deadline is None and self.flush_period > 0 and self._written > self.kept:
+                deadline = time.monotonic() + FLUSH_BUDGET * self.flush_period
+        if self.error is None:
+            try:
+                self._writer.close()
+            except Exception as error:  # noqa: BLE001 - kept; close() raises it
+                self.error = error
+        if self.error is not None:
+            try:
+                self._writer.abort()
+            except Exception:  # noqa: BLE001, S110 - the first error is the one reported
+                pass
+
+    def flush(self) -> None:
+        """Write what was received to the storage file and fsync it (writer thread only)."""
+        started = time.monotonic()
+        storage = self._writer.storage
+        # rosbags 0.11.9 has no flush of its own: close the MCAP chunk in progress and
+        # sync the file, or commit the sqlite3 transaction (synchronous=FULL syncs it)
+        if self.storage == 'mcap':
+            if storage.chunk.bio.tell():
+                storage.close_chunk()
+            storage.bio.flush()
+            os.fsync(storage.bio.fileno())
+        else:
+            storage.conn.commit()
+        self.kept, self.kept_span_ns = self._written, self._span_ns
+        self.flushes.append(time.monotonic() - started)
 
     def add_topic(self, topic: str, type_name: str, type_hash: str = '',
                   offered: list[Qos] = ()) -> None:
@@ -145,16 +213,48 @@ class BagWriter:
             self._writer.write(self._connections[topic], stamp_ns, data)
             self.counts[topic] += 1
             self.data_bytes += len(data)
+            self._written += 1
+            first = stamp_ns if self._span_ns is None else self._span_ns[0]
+            self._span_ns = (first, stamp_ns)
         self._queue.put(write)
 
     def close(self) -> None:
-        """Write what is queued, finish the storage and metadata; later writes are dropped."""
+        """
+        Write what is queued, finish the storage and metadata; later writes are dropped.
+
+        Raise BagWriteError when a write failed: the bag then holds what the last flush
+        kept, readable by ``analyze`` and ``reindex``.
+        """
         if not self.closed:
             self.closed = True
             self._queue.put(None)
             self._thread.join()
         if self.error is not None:
-            raise self.error
+            raise BagWriteError(f'cannot write {self.path}: {_reason(self.error)}; '
+                                f'{self.kept_text()}') from self.error
+
+    def kept_text(self) -> str:
+        """Return what the last flush put on disk, for the user."""
+        if not self.kept:
+            return 'no message was on disk yet'
+        first, last = self.kept_span_ns
+        return (f'kept {self.kept} messages over {(last - first) / 1e9:.2f} s, readable as '
+                f'they are (analyze {self.path}; reindex {self.path} to close the bag)')
+
+
+def _reason(error: BaseException) -> str:
+    if isinstance(error, OSError) and error.strerror:
+        return error.strerror
+    return f'{type(error).__name__}: {error}'
+
+
+def _fsync_folder(path: pathlib.Path) -> None:
+    """Make the bag folder's new entries durable (the storage file's name survives a crash)."""
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
 
 
 class RecordNode(Node):
@@ -221,8 +321,15 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
                         help='storage format (default mcap)')
     parser.add_argument('--duration', '-d', type=float, default=0.0,
                         help='stop after this many seconds (default: until Ctrl-C)')
+    parser.add_argument('--flush-period', type=float, default=DEFAULT_FLUSH_PERIOD,
+                        metavar='S', help='seconds between flushes to the disk (fsync); a '
+                        'crash or power loss loses at most the last period (default '
+                        f'{DEFAULT_FLUSH_PERIOD:g}; 0: only when the bag closes)')
     parser.add_argument('--quiet', '-q', action='store_true', help='no progress line')
-    return parser.parse_args(args)
+    options = parser.parse_args(args)
+    if not 0.0 <= options.flush_period < float('inf'):
+        parser.error(f'--flush-period must be 0 or more seconds, not {options.flush_period}')
+    return options
 
 
 def main(args: list[str] | None = None) -> None:
@@ -236,15 +343,22 @@ def main(args: list[str] | None = None) -> None:
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
+    # past a file size limit a write fails with EFBIG (reported) instead of killing us
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    try:
+        bag = BagWriter(path, options.storage, options.flush_period)
+    except (OSError, WriterError) as error:
+        print(f'record: cannot create {path}: {_reason(error)}', file=sys.stderr)
+        sys.exit(1)
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    bag = BagWriter(path, options.storage)
     node = RecordNode(bag, options.topics)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     print(f'record: writing {path} ({options.storage}); Ctrl-C to stop', file=sys.stderr)
     start = last = time.monotonic()
+    failure = None
     try:
-        while not stop.is_set() and rclpy.ok():
+        while not stop.is_set() and rclpy.ok() and bag.error is None:
             executor.spin_once(timeout_sec=0.05)
             now = time.monotonic()
             if options.duration and now - start >= options.duration:
@@ -254,13 +368,21 @@ def main(args: list[str] | None = None) -> None:
                       flush=True)
                 last = now
     finally:
-        bag.close()
+        try:
+            bag.close()
+        except BagWriteError as error:
+            failure = error
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+    if failure is not None:
+        print(f'\nrecord: {failure}', file=sys.stderr)
+        sys.exit(1)
     summary = progress_line(bag, time.monotonic() - start).strip()
-    print(f'\rrecord: closed {path} ({disk_size(path) / 2 ** 20:.2f} MiB on disk): {summary}',
-          file=sys.stderr)
+    flushes = (f'; {len(bag.flushes)} flushes, longest {max(bag.flushes) * 1e3:.1f} ms'
+               if bag.flushes else '')
+    print(f'\rrecord: closed {path} ({disk_size(path) / 2 ** 20:.2f} MiB on disk): {summary}'
+          f'{flushes}', file=sys.stderr)
     if node.pending:
         print('record: no publisher seen for ' + ', '.join(node.pending), file=sys.stderr)
     for problem in node.problems:

@@ -1,0 +1,329 @@
+"""
+Read every complete message of a rosbag2 that a crash, a cut or a lost metadata.yaml left.
+
+No rclpy here: the storage files are read as bytes. An ``.mcap`` is read record by record
+from its start with the ``mcap`` package's stream reader (``rosbags`` needs the footer and
+summary, which a killed recorder never writes); reading stops at the first record that is
+cut or does not parse, so a chunk counts only when all of it is on disk. A ``.db3`` is read
+with the standard library's sqlite3: with its ``-journal`` or ``-wal`` beside it, a copy of
+the three is opened, so SQLite rolls back the transaction that never committed (or replays
+the committed WAL frames) without touching the user's files; then the ``messages`` rows are
+read in insertion order until the first page that is missing or malformed.
+
+Nothing is invented or reordered: each message is the stored bytes, in file order, once.
+"""
+
+import dataclasses
+import datetime
+import pathlib
+import shutil
+import sqlite3
+import tempfile
+from typing import BinaryIO
+
+from mcap.exceptions import McapError, RecordLengthLimitExceeded
+from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.stream_reader import breakup_chunk, StreamReader
+
+STORAGE_SUFFIXES = ('.mcap', '.db3')
+SQLITE_MAGIC = b'SQLite format 3\x00'
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+SIDE_FILES = ('-journal', '-wal')  # SQLite's rollback journal and write-ahead log
+
+
+class RecoveryError(Exception):
+    """Nothing can be recovered; the message says why in one line."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Topic:
+    """A recorded topic, as its storage file describes it."""
+
+    name: str
+    msgtype: str
+    serialization_format: str = 'cdr'
+    offered_qos_profiles: str = ''  # rosbag2's YAML text, '' when the file has none
+    type_hash: str = ''             # RIHS01 type description hash, '' when the file has none
+    msgdef: str = ''                # message definition text, '' when the file has none
+    msgdef_encoding: str = 'ros2msg'
+
+
+@dataclasses.dataclass(frozen=True)
+class BagMessage:
+    """One stored message: its topic, receive time (ns since the epoch) and CDR bytes."""
+
+    topic: Topic
+    log_time_ns: int
+    data: bytes
+
+
+@dataclasses.dataclass
+class Recovery:
+    """What was read from one storage file, and whether (and where) it is damaged."""
+
+    storage_file: pathlib.Path
+    storage: str  # 'mcap' or 'sqlite3'
+    topics: list[Topic]
+    messages: list[BagMessage]
+    complete: bool  # the file was closed cleanly and read to its end
+    damage: str = ''  # where the damage starts, '' when complete
+
+
+def _utc(ns: int) -> str:
+    moment = datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.timezone.utc)
+    return moment.strftime('%Y-%m-%d %H:%M:%S.%f')[:-3] + ' UTC'
+
+
+def describe(recoveries: list['Recovery']) -> str:
+    """Return one line: messages recovered, their time span and where each damage starts."""
+    messages = [m for r in recoveries for m in r.messages]
+    parts = [f'recovered {len(messages)} messages']
+    if messages:
+        first = min(m.log_time_ns for m in messages)
+        last = max(m.log_time_ns for m in messages)
+        parts.append(f'{_utc(first)} to {_utc(last)} ({(last - first) / 1e9:.3f} s)')
+    damages = [f'{r.storage_file.name}: {r.damage}' for r in recoveries if r.damage]
+    return ', '.join(parts) + ('; ' + '; '.join(damages) if damages else '')
+
+
+def storage_files(folder: pathlib.Path) -> list[pathlib.Path]:
+    """Return the .mcap and .db3 files of a bag folder, in name order (split bags: _0, _1)."""
+    return sorted((f for f in folder.iterdir() if f.is_file() and f.suffix in STORAGE_SUFFIXES),
+                  key=lambda f: (len(f.name), f.name))
+
+
+def recover(path: pathlib.Path) -> list[Recovery]:
+    """
+    Return what every storage file of ``path`` (a bag folder, or one .mcap/.db3) holds.
+
+    Raise RecoveryError when there is no storage file, no file is a bag, or no message
+    survives.
+    """
+    files = storage_files(path) if path.is_dir() else [path]
+    if not files:
+        raise RecoveryError('no .mcap or .db3 file in the folder')
+    recoveries = []
+    for storage_file in files:
+        if storage_file.suffix == '.db3' or _starts_with(storage_file, SQLITE_MAGIC):
+            recoveries.append(recover_sqlite3(storage_file))
+        else:
+            recoveries.append(recover_mcap(storage_file))
+    if not any(r.messages for r in recoveries):
+        reasons = '; '.join(f'{r.storage_file.name}: {r.damage or "no messages"}'
+                            for r in recoveries)
+        raise RecoveryError(f'no complete message to recover ({reasons})')
+    return recoveries
+
+
+def _starts_with(path: pathlib.Path, magic: bytes) -> bool:
+    with path.open('rb') as stream:
+        return stream.read(len(magic)) == magic
+
+
+class _CutFile(Exception):
+    """The file ends inside a record."""
+
+
+class _StrictReader:
+    """A binary file whose reads return all the bytes asked for or raise _CutFile."""
+
+    def __init__(self, stream: BinaryIO) -> None:
+        self._stream = stream
+        self.position = 0
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._stream.read(size)
+        if size >= 0 and len(data) < size:
+            raise _CutFile()
+        self.position += len(data)
+        return data
+
+
+def recover_mcap(path: pathlib.Path) -> Recovery:
+    """
+    Return the messages of every complete record of an .mcap, cut or not.
+
+    Chunks are verified against their CRC when the writer stored one. Raise
+    RecoveryError when the file is not an MCAP.
+    """
+    size = path.stat().st_size
+    with path.open('rb') as stream:
+        if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise RecoveryError(f'{path.name} is neither an MCAP nor an SQLite file' if size
+                                else f'{path.name} is empty')
+        stream.seek(0)
+        strict = _StrictReader(stream)
+        reader = StreamReader(strict, emit_chunks=True, validate_crcs=True,
+                              record_size_limit=size)
+        schemas: dict[int, Schema] = {}
+        topics: dict[int, Topic] = {}
+        messages: list[BagMessage] = []
+        good_end = len(MCAP_MAGIC)  # bytes known to be whole records
+        complete, damage = False, ''
+
+        def take(record) -> None:
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                topics.setdefault(record.id, _mcap_topic(record, schemas))
+            elif isinstance(record, Message):
+                if record.channel_id not in topics:
+                    raise McapError(f'a message of unknown channel {record.channel_id}')
+                messages.append(BagMessage(topics[record.channel_id], record.log_time,
+                                           bytes(record.data)))
+        try:
+            for record in reader.records:
+                kept = len(messages)
+                try:
+                    for inner in (breakup_chunk(record, validate_crc=True)
+                                  if isinstance(record, Chunk) else [record]):
+                        take(inner)
+                except Exception:
+                    del messages[kept:]  # a chunk counts whole or not at all
+                    raise
+                good_end = strict.position
+                if isinstance(record, Footer):
+                    complete = True
+        except (_CutFile, RecordLengthLimitExceeded):  # a record longer than the file is cut
+            if complete:  # the footer was read; its closing magic is cut
+                complete, damage = False, f'the closing magic after byte {good_end} is cut'
+            elif good_end == size:
+                damage = f'ends at byte {size} without its summary and footer'
+            else:
+                damage = f'damage starts at byte {good_end} of {size} (a record cut short)'
+        except (McapError, ValueError, KeyError, UnicodeDecodeError) as error:
+            if complete:  # the footer was read; only the closing magic is wrong
+                complete, good_end = False, size
+            damage = (f'damage starts at byte {good_end} of {size} '
+                      f'({type(error).__name__}: {error})')
+    return Recovery(path, 'mcap', list(topics.values()), messages, complete, damage)
+
+
+def _mcap_topic(channel: Channel, schemas: dict[int, Schema]) -> Topic:
+    schema = schemas.get(channel.schema_id)
+    return Topic(name=channel.topic, msgtype=schema.name if schema else '',
+                 serialization_format=channel.message_encoding,
+                 offered_qos_profiles=channel.metadata.get('offered_qos_profiles', ''),
+                 type_hash=channel.metadata.get('topic_type_hash', ''),
+                 msgdef=schema.data.decode() if schema else '',
+                 msgdef_encoding=schema.encoding if schema else 'ros2msg')
+
+
+def recover_sqlite3(path: pathlib.Path) -> Recovery:
+    """
+    Return the committed messages of a .db3, read in insertion order up to any damage.
+
+    A ``-journal`` or ``-wal`` next to it is applied to a private copy. Raise
+    RecoveryError when the file is not a rosbag2 database.
+    """
+    if not _starts_with(path, SQLITE_MAGIC):
+        raise RecoveryError(f'{path.name} is not an SQLite database (no SQLite header)')
+    sides = [s for s in SIDE_FILES if path.with_name(path.name + s).is_file()]
+    size = path.stat().st_size
+    whole = size - size % _page_size(path)
+    with tempfile.TemporaryDirectory(prefix='bag_recovery_') as folder:
+        if sides or whole != size:
+            # a private copy of the whole pages only: a page cut short would read as
+            # zero-filled, its first rows as garbage
+            database = pathlib.Path(folder) / path.name
+            with path.open('rb') as source, database.open('wb') as copy:
+                shutil.copyfileobj(_Limited(source, whole), copy)
+            for side in sides:
+                shutil.copyfile(path.with_name(path.name + side),
+                                database.with_name(database.name + side))
+            uri = f'file:{database}'
+        else:
+            database = path
+            uri = f'file:{path}?mode=ro&immutable=1'
+        connection = sqlite3.connect(uri, uri=True)
+        try:
+            # a cut file holds fewer pages than its header says: read what is there
+            connection.execute('PRAGMA writable_schema = ON')
+            return _read_sqlite3(connection, path, database, sides)
+        finally:
+            connection.close()
+
+
+def _page_size(path: pathlib.Path) -> int:
+    with path.open('rb') as stream:
+        header = stream.read(18)
+    size = int.from_bytes(header[16:18], 'big') if len(header) == 18 else 0
+    return 65536 if size == 1 else size or 4096
+
+
+class _Limited:
+    """The first ``limit`` bytes of a binary file, for shutil.copyfileobj."""
+
+    def __init__(self, stream: BinaryIO, limit: int) -> None:
+        self._stream, self._left = stream, limit
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._stream.read(self._left if size < 0 else min(size, self._left))
+        self._left -= len(data)
+        return data
+
+
+def _read_sqlite3(connection: sqlite3.Connection, path: pathlib.Path,
+                  database: pathlib.Path, sides: list[str]) -> Recovery:
+    connection.row_factory = sqlite3.Row
+    try:
+        tables = {row[0] for row in connection.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table'")}
+    except sqlite3.DatabaseError as error:
+        raise RecoveryError(f'{path.name}: the database cannot be opened ({error})') from None
+    if not {'topics', 'messages'} <= tables:
+        raise RecoveryError(f'{path.name} is an SQLite database but not a rosbag2 '
+                            '(no topics and messages tables)')
+    notes = []
+    rolled_back = [s for s in sides if not database.with_name(database.name + s).exists()]
+    if '-journal' in rolled_back:
+        notes.append(f'the transaction after the last commit was rolled back with '
+                     f'{path.name}-journal')
+    definitions = {}
+    try:
+        if 'message_definitions' in tables:
+            for row in connection.execute('SELECT * FROM message_definitions'):
+                definitions[row['topic_type']] = (row['encoded_message_definition'],
+                                                  row['encoding'])
+        topics = {}
+        for row in connection.execute('SELECT * FROM topics'):
+            columns = row.keys()
+            msgdef, encoding = definitions.get(row['type'], ('', 'ros2msg'))
+            topics[row['id']] = Topic(
+                name=row['name'], msgtype=row['type'],
+                serialization_format=row['serialization_format'],
+                offered_qos_profiles=(row['offered_qos_profiles']
+                                      if 'offered_qos_profiles' in columns else ''),
+                type_hash=(row['type_description_hash']
+                           if 'type_description_hash' in columns else ''),
+                msgdef=msgdef, msgdef_encoding=encoding)
+        closed = 'metadata' not in tables or bool(
+            connection.execute('SELECT COUNT(*) FROM metadata').fetchone()[0])
+    except sqlite3.DatabaseError as error:
+        raise RecoveryError(f'{path.name}: the topics cannot be read ({error})') from None
+    messages: list[BagMessage] = []
+    cursor = connection.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id')
+    damaged = ''
+    while True:
+        try:
+            rows = cursor.fetchmany(1000)
+        except sqlite3.DatabaseError as error:
+            damaged = f'unreadable after message {len(messages)} ({error})'
+            break
+        if not rows:
+            break
+        for topic_id, timestamp, data in rows:
+            if topic_id not in topics or not isinstance(timestamp, int) or not isinstance(
+                    data, bytes):
+                damaged = f'message {len(messages) + 1} is malformed (topic id {topic_id})'
+                break
+            messages.append(BagMessage(topics[topic_id], timestamp, bytes(data)))
+        if damaged:
+            break
+    if damaged:
+        notes.append(damaged)
+    elif not closed:
+        notes.append('never closed (no metadata row): read to its last commit')
+    complete = not notes
+    return Recovery(path, 'sqlite3', list(topics.values()), messages, complete,
+                    '; '.join(notes))
