@@ -16,6 +16,7 @@ import math
 import pathlib
 import sys
 
+from minseg_tilt.bag_recovery import describe, recover, RecoveryError, storage_files
 from minseg_tilt.core.analysis import (Analysis, analyze, ESTIMATORS, make_params,
                                        params_from_ros_yaml, published_on_samples,
                                        SessionData)
@@ -24,6 +25,7 @@ from minseg_tilt.core.recordings import (ACCEL_COLUMNS, GYRO_COLUMNS, load_recor
                                          wrapped_error)
 from minseg_tilt.core.scaling import (accel_counts_per_m_s2, ACCEL_FULL_SCALES_G,
                                       gyro_counts_per_rad_s, GYRO_FULL_SCALES_DPS)
+from minseg_tilt.core.stamps import unusable_stamps
 import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
@@ -85,53 +87,61 @@ def align_by_order(reference_ns: np.ndarray, times_ns: np.ndarray, values: np.nd
 
 
 def read_bag(path: pathlib.Path, imu_topic: str = IMU_TOPIC,
-             truth_topic: str = TRUTH_TOPIC) -> SessionData:
+             truth_topic: str = TRUTH_TOPIC, warn=None) -> SessionData:
     """
     Return the session in a rosbag2 folder (or a single .mcap/.db3 file).
 
+    A bag a crash or a cut left (no metadata.yaml, an .mcap without its summary, a .db3
+    whose last transaction never committed) is read to its last complete message
+    (:mod:`minseg_tilt.bag_recovery`) and ``warn`` (default: a line on stderr) says so;
+    so it does when the IMU's header stamps are unusable and the receive times stand in.
     The truth (std_msgs/Float64, no stamp) is matched to the IMU samples one for one, by
     receive order (:func:`align_by_order`). Raise InputError naming what is wrong.
     """
+    warn = warn or _warn
     if not path.exists():
         raise InputError(f'{path}: no such file or folder')
-    if path.is_dir() and not (path / 'metadata.yaml').exists():
-        storage = sorted(f.name for f in path.iterdir() if f.suffix in BAG_SUFFIXES)
-        if storage:
-            raise InputError(
-                f'{path}: an incomplete bag, {storage[0]} without metadata.yaml (the recorder '
-                f'was not stopped cleanly); try: analyze {path / storage[0]}')
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    if _intact(path):
+        try:
+            with AnyReader([path], default_typestore=typestore) as reader:
+                topics = {c.topic: c.msgtype for c in reader.connections}
+                wanted = [c for c in reader.connections
+                          if _wanted(c.topic, c.msgtype, imu_topic)]
+                messages = [(c.topic, c.msgtype, received_ns, raw)
+                            for c, received_ns, raw in reader.messages(connections=wanted)]
+        except Exception as error:  # noqa: BLE001 - a damaged bag is recovered below
+            topics, messages = _recovered(path, error, warn)
+    else:
+        topics, messages = _recovered(path, None, warn)
+    messages = [m for m in messages if _wanted(m[0], m[1], imu_topic)]
+    if imu_topic not in topics:
+        raise InputError(
+            f'{path}: no {imu_topic} topic to replay; the bag has '
+            + (', '.join(f'{t} ({m})' for t, m in sorted(topics.items())) or 'no topics'))
     imu_rows, tilt = [], {}
     try:
-        with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-            topics = {c.topic: c.msgtype for c in reader.connections}
-            if imu_topic not in topics:
-                raise InputError(
-                    f'{path}: no {imu_topic} topic to replay; the bag has '
-                    + (', '.join(f'{t} ({m})' for t, m in sorted(topics.items())) or 'no topics'))
-            wanted = [c for c in reader.connections
-                      if c.topic == imu_topic or (c.topic.startswith(TILT_PREFIX)
-                                                  and c.msgtype == 'std_msgs/msg/Float64')]
-            for connection, received_ns, raw in reader.messages(connections=wanted):
-                msg = reader.deserialize(raw, connection.msgtype)
-                if connection.topic == imu_topic:
-                    w, a = msg.angular_velocity, msg.linear_acceleration
-                    imu_rows.append((received_ns, _stamp_seconds(msg.header.stamp),
-                                     w.x, w.y, w.z, a.x, a.y, a.z))
-                else:
-                    tilt.setdefault(connection.topic, []).append((received_ns, msg.data))
-    except InputError:
-        raise
-    except Exception as error:  # noqa: BLE001 - any reader failure becomes one message
-        kind = type(error).__name__
-        looks_like_bag = ((path / 'metadata.yaml').is_file() if path.is_dir()
-                          else path.suffix in BAG_SUFFIXES)
-        hint = ('the bag is truncated or corrupt' if looks_like_bag
-                else 'not a rosbag2 (a folder with metadata.yaml, or an .mcap or .db3 file)')
-        raise InputError(f'{path}: cannot read the bag: {hint} ({kind}: {error})') from None
+        for topic, msgtype, received_ns, raw in messages:
+            msg = typestore.deserialize_cdr(raw, msgtype)
+            if topic == imu_topic:
+                w, a = msg.angular_velocity, msg.linear_acceleration
+                imu_rows.append((received_ns, _stamp_seconds(msg.header.stamp),
+                                 w.x, w.y, w.z, a.x, a.y, a.z))
+            else:
+                tilt.setdefault(topic, []).append((received_ns, msg.data))
+    except Exception as error:  # noqa: BLE001 - a message that does not decode
+        raise InputError(f'{path}: cannot decode a {topic} message ({type(error).__name__}: '
+                         f'{error})') from None
     if not imu_rows:
         raise InputError(f'{path}: {imu_topic} has no messages')
     rows = np.array(imu_rows, dtype=float)
     received = np.array([row[0] for row in imu_rows], dtype=np.int64)
+    t = rows[:, 1]
+    problem = unusable_stamps(t)
+    if problem:
+        t = received * 1e-9
+        warn(f'{path}: the {imu_topic} header stamps are unusable ({problem}); using the '
+             f'receive times instead ({t[-1] - t[0]:.2f} s)')
     truth = np.full(len(rows), np.nan)
     if truth_topic in tilt:
         stamps = np.array([r for r, _ in tilt[truth_topic]], dtype=np.int64)
@@ -139,8 +149,47 @@ def read_bag(path: pathlib.Path, imu_topic: str = IMU_TOPIC,
         truth = align_by_order(received, stamps, values)
     recorded = {topic[len(TILT_PREFIX):]: np.array([v for _, v in series], dtype=float)
                 for topic, series in tilt.items() if topic != truth_topic}
-    return SessionData(source=str(path), t=rows[:, 1], gyro=rows[:, 2:5], accel=rows[:, 5:8],
+    return SessionData(source=str(path), t=t, gyro=rows[:, 2:5], accel=rows[:, 5:8],
                        truth=truth, recorded=recorded)
+
+
+def _warn(text: str) -> None:
+    print(f'analyze: {text}', file=sys.stderr)
+
+
+def _wanted(topic: str, msgtype: str, imu_topic: str) -> bool:
+    return topic == imu_topic or (topic.startswith(TILT_PREFIX)
+                                  and msgtype == 'std_msgs/msg/Float64')
+
+
+def _intact(path: pathlib.Path) -> bool:
+    """Return whether the bag looks closed: a folder's metadata.yaml, no pending journal."""
+    storage = storage_files(path) if path.is_dir() else [path]
+    if path.is_dir() and storage and not (path / 'metadata.yaml').exists():
+        return False
+    return not any(f.with_name(f.name + '-journal').exists() for f in storage)
+
+
+def _recovered(path: pathlib.Path, error: Exception | None, warn) -> tuple[dict, list]:
+    """Return the topics and messages that survive in a damaged bag; warn in one line."""
+    looks_like_bag = (bool(storage_files(path)) or (path / 'metadata.yaml').is_file()
+                      if path.is_dir() else path.suffix in BAG_SUFFIXES)
+    try:
+        recoveries = recover(path)
+    except RecoveryError as reason:
+        if not looks_like_bag:
+            raise InputError(f'{path}: cannot read the bag: not a rosbag2 (a folder with '
+                             'metadata.yaml, or an .mcap or .db3 file)') from None
+        detail = f' ({type(error).__name__}: {error})' if error is not None else ''
+        raise InputError(f'{path}: cannot read the bag: the bag is truncated or corrupt and '
+                         f'{reason}{detail}') from None
+    missing = (' without metadata.yaml' if path.is_dir()
+               and not (path / 'metadata.yaml').exists() else '')
+    warn(f'{path}: an incomplete bag{missing}: {describe(recoveries)}')
+    topics = {t.name: t.msgtype for r in recoveries for t in r.topics}
+    messages = [(m.topic.name, m.topic.msgtype, m.log_time_ns, m.data)
+                for r in recoveries for m in r.messages]
+    return topics, messages
 
 
 def read_csv(path: pathlib.Path) -> SessionData:

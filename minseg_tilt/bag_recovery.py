@@ -304,22 +304,20 @@ def _read_sqlite3(connection: sqlite3.Connection, path: pathlib.Path,
     messages: list[BagMessage] = []
     cursor = connection.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id')
     damaged = ''
-    while True:
+    while not damaged:
         try:
-            rows = cursor.fetchmany(1000)
+            row = cursor.fetchone()  # one by one: a failing batch would lose its good rows
         except sqlite3.DatabaseError as error:
             damaged = f'unreadable after message {len(messages)} ({error})'
             break
-        if not rows:
+        if row is None:
             break
-        for topic_id, timestamp, data in rows:
-            if topic_id not in topics or not isinstance(timestamp, int) or not isinstance(
-                    data, bytes):
-                damaged = f'message {len(messages) + 1} is malformed (topic id {topic_id})'
-                break
-            messages.append(BagMessage(topics[topic_id], timestamp, bytes(data)))
-        if damaged:
-            break
+        topic_id, timestamp, data = row
+        if topic_id not in topics or not isinstance(timestamp, int) or not isinstance(
+                data, bytes):
+            damaged = f'message {len(messages) + 1} is malformed (topic id {topic_id})'
+        else:
+            messages.append(BagMessage(topics[topic_id], timestamp, data))
     if damaged:
         notes.append(damaged)
     elif not closed:

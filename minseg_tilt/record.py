@@ -156,7 +156,7 @@ class BagWriter:
             if self.error is not None:
                 continue
             try:
-                self.flush() if job is _FLUSH else job()
+                self._flush() if job is _FLUSH else job()
             except Exception as error:  # noqa: BLE001 - kept; close() raises it
                 self.error = error
                 continue
@@ -175,8 +175,12 @@ class BagWriter:
             except Exception:  # noqa: BLE001, S110 - the first error is the one reported
                 pass
 
-    def flush(self) -> None:
-        """Write what was received to the storage file and fsync it (writer thread only)."""
+    def flush_soon(self) -> None:
+        """Queue a flush (write and fsync) of everything queued before it; any thread."""
+        self._queue.put(_FLUSH)
+
+    def _flush(self) -> None:
+        """Write what was received to the storage file and fsync it (writer thread)."""
         started = time.monotonic()
         storage = self._writer.storage
         # rosbags 0.11.9 has no flush of its own: close the MCAP chunk in progress and

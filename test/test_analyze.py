@@ -204,32 +204,12 @@ def test_a_bag_without_imu_names_the_missing_topic(tmp_path, capsys):
     assert 'no /imu/data_raw topic' in message and '/tilt/truth (std_msgs/msg/Float64)' in message
 
 
-@pytest.mark.parametrize('storage,suffix', [('mcap', '.mcap'), ('sqlite3', '.db3')])
-def test_a_truncated_bag_is_reported_as_truncated(tmp_path, capsys, storage, suffix):
-    write_bag(tmp_path / 'bag', storage, lab_data(5.0))
-    storage_file = next((tmp_path / 'bag').glob('*' + suffix))
-    content = storage_file.read_bytes()
-    storage_file.write_bytes(content[:len(content) // 2])
-    message = failure(capsys, str(tmp_path / 'bag'), '--out', str(tmp_path / 'out'))
-    assert 'truncated or corrupt' in message
-
-
 def test_things_that_are_not_bags_say_so(tmp_path, capsys):
     (tmp_path / 'notes.txt').write_text('not a bag\n')
     (tmp_path / 'empty').mkdir()
     assert 'not a rosbag2' in failure(capsys, str(tmp_path / 'notes.txt'))
     assert 'not a rosbag2' in failure(capsys, str(tmp_path / 'empty'))
     assert 'no such file or folder' in failure(capsys, str(tmp_path / 'missing'))
-
-
-def test_a_bag_folder_without_metadata_is_incomplete_and_its_file_still_reads(tmp_path, capsys):
-    bag = tmp_path / 'bag'
-    write_bag(bag, 'mcap', lab_data(3.0))
-    (bag / 'metadata.yaml').unlink()
-    message = failure(capsys, str(bag))
-    assert 'incomplete bag, bag.mcap without metadata.yaml' in message
-    code, text = analyse(str(bag / 'bag.mcap'), '--out', str(tmp_path / 'out'), '--no-plots')
-    assert code == 0 and '300 samples' in text
 
 
 def test_a_csv_that_is_not_a_recording_says_what_is_missing(tmp_path, capsys):
