@@ -182,7 +182,8 @@ def main(argv: list[str] | None = None) -> int:
     """Run the benchmark, print the table and write the outputs."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--data', type=Path, default=HERE.parents[1] / 'shared' / 'data')
-    parser.add_argument('--out', type=Path, default=HERE.parent / 'out' / 'bench')
+    parser.add_argument('--out', type=Path, default=Path('out') / 'bench',
+                        help='folder for the outputs (default out/bench, here)')
     parser.add_argument('--sim-rate', type=float, default=100.0, help='Hz')
     args = parser.parse_args(argv)
     config = shipped_config()

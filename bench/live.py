@@ -374,7 +374,8 @@ def main() -> None:
     parser.add_argument('--role', choices=['bench', 'sink', 'publisher'], default='bench',
                         help=argparse.SUPPRESS)
     parser.add_argument('--topic', help=argparse.SUPPRESS)
-    parser.add_argument('--out', default=str(ROOT / 'out'), help='directory for live.md/json')
+    parser.add_argument('--out', default='out', help='directory for live.md/json (default out, '
+                        'here)')
     parser.add_argument('--rate', type=float, default=1000.0, help=argparse.SUPPRESS)
     parser.add_argument('--duration', type=float, default=20.0,
                         help='seconds measured per rate and deployment (default 20)')
@@ -391,7 +392,7 @@ def main() -> None:
     if args.role == 'publisher':
         role_publisher(args.rate, args.duration)
         return
-    out = pathlib.Path(args.out)
+    out = pathlib.Path(args.out).resolve()  # the children run in the checkout
     work = out / 'live-work'
     work.mkdir(parents=True, exist_ok=True)
     deployments = args.deployments.split(',')
