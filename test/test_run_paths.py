@@ -1,4 +1,4 @@
-"""``./run`` from another directory: paths and default outputs are the caller's, not the checkout's."""
+"""``./run`` from another directory: paths and default outputs are the caller's."""
 
 import os
 import pathlib
