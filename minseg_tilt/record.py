@@ -158,7 +158,7 @@ class BagWriter:
             try:
                 self._flush() if job is _FLUSH else job()
             except Exception as error:  # noqa: BLE001 - kept; close() raises it
-                self.error = error
+                self.error, deadline = error, None  # drain the queue until close
                 continue
             if job is _FLUSH:
                 deadline = None
@@ -380,7 +380,7 @@ def main(args: list[str] | None = None) -> None:
         node.destroy_node()
         rclpy.try_shutdown()
     if failure is not None:
-        print(f'\nrecord: {failure}', file=sys.stderr)
+        print(f'\rrecord: {failure}', file=sys.stderr)
         sys.exit(1)
     summary = progress_line(bag, time.monotonic() - start).strip()
     flushes = (f'; {len(bag.flushes)} flushes, longest {max(bag.flushes) * 1e3:.1f} ms'

@@ -3,6 +3,8 @@
 import os
 import pathlib
 import random
+import re
+import resource
 import signal
 import subprocess
 import sys
@@ -71,3 +73,41 @@ def test_a_killed_recording_keeps_every_message_older_than_the_flush_period(
     due = sum(t <= killed_at - FLUSH_PERIOD for t in times)
     assert len(recovered) >= due, f'{len(recovered)} recovered, {due} due of {len(times)}'
     assert recovered == second[:len(recovered)]  # byte-identical, in order, none twice
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_write_error_ends_recording_with_one_line_and_a_readable_bag(ros, tmp_path, storage):
+    reliable = QoSProfile(depth=10000)
+    second: list[bytes] = []
+    ros.probe.create_subscription(Imu, 'imu/data_raw', second.append, reliable, raw=True)
+    pub = ros.publisher(Imu, 'imu/data_raw', reliable)
+    bag = tmp_path / 'bag'
+    limit = 300_000  # bytes: about a second of 1 kHz Imu messages
+
+    def limit_file_size() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'minseg_tilt.record', '-o', str(bag), '--storage', storage,
+         '--flush-period', '0.2', '--quiet', 'imu/data_raw'],
+        cwd=ROOT, env={**os.environ, 'PYTHONPATH': str(ROOT)}, stderr=subprocess.PIPE,
+        text=True, preexec_fn=limit_file_size)
+    try:
+        assert wait_for(lambda: pub.get_subscription_count() == 2, 20.0), 'record not up'
+        k = 0
+        deadline = time.monotonic() + 30.0
+        while process.poll() is None and time.monotonic() < deadline:
+            pub.publish(imu(k))
+            k += 1
+            time.sleep(1.0 / RATE)
+        _, stderr = process.communicate(timeout=10.0)
+    finally:
+        process.kill()
+    assert process.returncode == 1, stderr
+    (line,) = [text for text in stderr.splitlines() if 'cannot write' in text]
+    assert line.startswith(f'record: cannot write {bag}: ')
+    kept = int(re.search(r'kept (\d+) messages over [\d.]+ s, readable as they are', line)[1])
+    assert 'Traceback' not in stderr
+    recovered = [m.data for r in recover(bag) for m in r.messages]
+    assert len(recovered) >= kept > 100
+    assert wait_for(lambda: len(second) == k)
+    assert recovered == second[:len(recovered)]
