@@ -25,6 +25,7 @@ import os
 import pathlib
 import queue
 import signal
+import statistics
 import sys
 import threading
 import time
@@ -383,8 +384,8 @@ def main(args: list[str] | None = None) -> None:
         print(f'\rrecord: {failure}', file=sys.stderr)
         sys.exit(1)
     summary = progress_line(bag, time.monotonic() - start).strip()
-    flushes = (f'; {len(bag.flushes)} flushes, longest {max(bag.flushes) * 1e3:.1f} ms'
-               if bag.flushes else '')
+    flushes = (f'; {len(bag.flushes)} flushes, median {statistics.median(bag.flushes) * 1e3:.1f}'
+               f' ms, longest {max(bag.flushes) * 1e3:.1f} ms' if bag.flushes else '')
     print(f'\rrecord: closed {path} ({disk_size(path) / 2 ** 20:.2f} MiB on disk): {summary}'
           f'{flushes}', file=sys.stderr)
     if node.pending:
