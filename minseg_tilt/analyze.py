@@ -33,6 +33,7 @@ from scipy import signal
 import yaml
 
 IMU_TOPIC = '/imu/data_raw'
+IMU_TYPE = 'sensor_msgs/msg/Imu'
 TRUTH_TOPIC = '/tilt/truth'
 TILT_PREFIX = '/tilt/'
 BAG_SUFFIXES = ('.mcap', '.db3')
@@ -110,11 +111,19 @@ def read_bag(path: pathlib.Path, imu_topic: str = IMU_TOPIC,
                           if _wanted(c.topic, c.msgtype, imu_topic)]
                 messages = [(c.topic, c.msgtype, received_ns, raw)
                             for c, received_ns, raw in reader.messages(connections=wanted)]
+                listed = sum(c.msgcount for c in wanted)
         except Exception as error:  # noqa: BLE001 - a damaged bag is recovered below
-            topics, messages = _recovered(path, error, warn)
+            topics, messages = _recovered(path, 'an incomplete bag', warn, error)
+        else:
+            if len(messages) < listed:  # rosbags misses some files ros2 bag wrote
+                topics, messages = _recovered(
+                    path, f'rosbags read {len(messages)} of the {listed} messages the bag '
+                    'lists; read from its storage files instead', warn)
     else:
-        topics, messages = _recovered(path, None, warn)
+        topics, messages = _recovered(path, 'an incomplete bag without metadata.yaml', warn)
     messages = [m for m in messages if _wanted(m[0], m[1], imu_topic)]
+    if topics.get(imu_topic, IMU_TYPE) != IMU_TYPE:
+        raise InputError(f'{path}: {imu_topic} is a {topics[imu_topic]}, not a {IMU_TYPE}')
     if imu_topic not in topics:
         raise InputError(
             f'{path}: no {imu_topic} topic to replay; the bag has '
@@ -170,8 +179,9 @@ def _intact(path: pathlib.Path) -> bool:
     return not any(f.with_name(f.name + '-journal').exists() for f in storage)
 
 
-def _recovered(path: pathlib.Path, error: Exception | None, warn) -> tuple[dict, list]:
-    """Return the topics and messages that survive in a damaged bag; warn in one line."""
+def _recovered(path: pathlib.Path, why: str, warn, error: Exception | None = None
+               ) -> tuple[dict, list]:
+    """Return the topics and messages in the storage files; warn ``why`` in one line."""
     looks_like_bag = (bool(storage_files(path)) or (path / 'metadata.yaml').is_file()
                       if path.is_dir() else path.suffix in BAG_SUFFIXES)
     try:
@@ -183,9 +193,7 @@ def _recovered(path: pathlib.Path, error: Exception | None, warn) -> tuple[dict,
         detail = f' ({type(error).__name__}: {error})' if error is not None else ''
         raise InputError(f'{path}: cannot read the bag: the bag is truncated or corrupt and '
                          f'{reason}{detail}') from None
-    missing = (' without metadata.yaml' if path.is_dir()
-               and not (path / 'metadata.yaml').exists() else '')
-    warn(f'{path}: an incomplete bag{missing}: {describe(recoveries)}')
+    warn(f'{path}: {why}: {describe(recoveries)}')
     topics = {t.name: t.msgtype for r in recoveries for t in r.topics}
     messages = [(m.topic.name, m.topic.msgtype, m.log_time_ns, m.data)
                 for r in recoveries for m in r.messages]

@@ -297,8 +297,6 @@ def _read_sqlite3(connection: sqlite3.Connection, path: pathlib.Path,
                 type_hash=(row['type_description_hash']
                            if 'type_description_hash' in columns else ''),
                 msgdef=msgdef, msgdef_encoding=encoding)
-        closed = 'metadata' not in tables or bool(
-            connection.execute('SELECT COUNT(*) FROM metadata').fetchone()[0])
     except sqlite3.DatabaseError as error:
         raise RecoveryError(f'{path.name}: the topics cannot be read ({error})') from None
     messages: list[BagMessage] = []
@@ -320,8 +318,6 @@ def _read_sqlite3(connection: sqlite3.Connection, path: pathlib.Path,
             messages.append(BagMessage(topics[topic_id], timestamp, data))
     if damaged:
         notes.append(damaged)
-    elif not closed:
-        notes.append('never closed (no metadata row): read to its last commit')
     complete = not notes
     return Recovery(path, 'sqlite3', list(topics.values()), messages, complete,
                     '; '.join(notes))
