@@ -240,6 +240,8 @@ class BagWriter:
 
     def kept_text(self) -> str:
         """Return what the last flush put on disk, for the user."""
+        if not self.path.is_dir():
+            return 'the bag folder was removed while recording: nothing kept'
         if not self.kept:
             return 'no message was on disk yet'
         first, last = self.kept_span_ns
