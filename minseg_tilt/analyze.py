@@ -120,7 +120,10 @@ def read_bag(path: pathlib.Path, imu_topic: str = IMU_TOPIC,
                     path, f'rosbags read {len(messages)} of the {listed} messages the bag '
                     'lists; read from its storage files instead', warn)
     else:
-        topics, messages = _recovered(path, 'an incomplete bag without metadata.yaml', warn)
+        unclosed = (' without metadata.yaml' if path.is_dir()
+                    and not (path / 'metadata.yaml').exists() else ' (a journal of an '
+                    'uncommitted transaction beside it)')
+        topics, messages = _recovered(path, 'an incomplete bag' + unclosed, warn)
     messages = [m for m in messages if _wanted(m[0], m[1], imu_topic)]
     if topics.get(imu_topic, IMU_TYPE) != IMU_TYPE:
         raise InputError(f'{path}: {imu_topic} is a {topics[imu_topic]}, not a {IMU_TYPE}')
