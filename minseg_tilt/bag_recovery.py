@@ -160,30 +160,26 @@ def recover_mcap(path: pathlib.Path) -> Recovery:
         messages: list[BagMessage] = []
         good_end = len(MCAP_MAGIC)  # bytes known to be whole records
         complete, damage = False, ''
-
-        def take(record) -> None:
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                topics.setdefault(record.id, _mcap_topic(record, schemas))
-            elif isinstance(record, Message):
-                if record.channel_id not in topics:
-                    raise McapError(f'a message of unknown channel {record.channel_id}')
-                messages.append(BagMessage(topics[record.channel_id], record.log_time,
-                                           bytes(record.data)))
         try:
             for record in reader.records:
-                kept = len(messages)
-                try:
-                    for inner in (breakup_chunk(record, validate_crc=True)
-                                  if isinstance(record, Chunk) else [record]):
-                        take(inner)
-                except Exception:
-                    del messages[kept:]  # a chunk counts whole or not at all
-                    raise
+                # a chunk counts whole or not at all: its records go in once all parsed
+                inner = (breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk)
+                         else [record])
+                new_schemas, new_topics, new_messages = dict(schemas), dict(topics), []
+                for item in inner:
+                    if isinstance(item, Schema):
+                        new_schemas[item.id] = item
+                    elif isinstance(item, Channel):
+                        new_topics.setdefault(item.id, _mcap_topic(item, new_schemas))
+                    elif isinstance(item, Message):
+                        if item.channel_id not in new_topics:
+                            raise McapError(f'a message of unknown channel {item.channel_id}')
+                        new_messages.append(BagMessage(new_topics[item.channel_id],
+                                                       item.log_time, bytes(item.data)))
+                schemas, topics = new_schemas, new_topics
+                messages += new_messages
                 good_end = strict.position
-                if isinstance(record, Footer):
-                    complete = True
+                complete = isinstance(record, Footer)
         except (_CutFile, RecordLengthLimitExceeded):  # a record longer than the file is cut
             if complete:  # the footer was read; its closing magic is cut
                 complete, damage = False, f'the closing magic after byte {good_end} is cut'
@@ -191,7 +187,7 @@ def recover_mcap(path: pathlib.Path) -> Recovery:
                 damage = f'ends at byte {size} without its summary and footer'
             else:
                 damage = f'damage starts at byte {good_end} of {size} (a record cut short)'
-        except (McapError, ValueError, KeyError, UnicodeDecodeError) as error:
+        except Exception as error:  # noqa: BLE001 - any failure to parse damaged bytes
             if complete:  # the footer was read; only the closing magic is wrong
                 complete, good_end = False, size
             damage = (f'damage starts at byte {good_end} of {size} '
