@@ -16,7 +16,8 @@ import math
 import pathlib
 import sys
 
-from minseg_tilt.bag_recovery import describe, recover, RecoveryError, storage_files
+from minseg_tilt.bag_recovery import (describe, recover, RecoveryError, SIDE_FILES,
+                                      storage_files)
 from minseg_tilt.core.analysis import (Analysis, analyze, ESTIMATORS, make_params,
                                        params_from_ros_yaml, published_on_samples,
                                        SessionData)
@@ -121,8 +122,8 @@ def read_bag(path: pathlib.Path, imu_topic: str = IMU_TOPIC,
                     'lists; read from its storage files instead', warn)
     else:
         unclosed = (' without metadata.yaml' if path.is_dir()
-                    and not (path / 'metadata.yaml').exists() else ' (a journal of an '
-                    'uncommitted transaction beside it)')
+                    and not (path / 'metadata.yaml').exists() else ' (its SQLite -journal '
+                    'or -wal beside it)')
         topics, messages = _recovered(path, 'an incomplete bag' + unclosed, warn)
     messages = [m for m in messages if _wanted(m[0], m[1], imu_topic)]
     if topics.get(imu_topic, IMU_TYPE) != IMU_TYPE:
@@ -175,11 +176,11 @@ def _wanted(topic: str, msgtype: str, imu_topic: str) -> bool:
 
 
 def _intact(path: pathlib.Path) -> bool:
-    """Return whether the bag looks closed: a folder's metadata.yaml, no pending journal."""
+    """Return whether the bag looks closed: a folder's metadata.yaml, no -journal or -wal."""
     storage = storage_files(path) if path.is_dir() else [path]
     if path.is_dir() and storage and not (path / 'metadata.yaml').exists():
         return False
-    return not any(f.with_name(f.name + '-journal').exists() for f in storage)
+    return not any(f.with_name(f.name + side).exists() for f in storage for side in SIDE_FILES)
 
 
 def _recovered(path: pathlib.Path, why: str, warn, error: Exception | None = None

@@ -201,6 +201,9 @@ def test_a_db3_whose_last_transaction_never_committed_keeps_the_committed_ones(
     code, out, err = analyse(capsys, str(bag), '--out', str(tmp_path / 'out'))
     assert code == 0 and json.loads(out)['samples'] == 300
     assert 'recovered 300 messages' in err and 'rolled back' in err
+    code, out, err = analyse(capsys, str(bag / 'bag.db3'), '--out', str(tmp_path / 'out'))
+    assert code == 0 and json.loads(out)['samples'] == 300
+    assert 'an incomplete bag (its SQLite -journal or -wal beside it)' in err
 
 
 @pytest.mark.parametrize('content,reason', [
@@ -253,3 +256,38 @@ def test_the_recorder_killed_between_flushes_leaves_an_mcap_analyze_reads(tmp_pa
     (recovery,) = recover(bag)
     assert [m.data for m in recovery.messages] == [imu_bytes(k) for k in range(700)]
     assert 'without its summary and footer' in recovery.damage
+
+
+WAL_WRITER = """
+import os, signal, sqlite3, sys
+sys.path[:0] = [sys.argv[1], sys.argv[1] + '/test']
+from test_bag_recovery import imu_bytes, START_NS, PERIOD_NS
+db = sqlite3.connect(sys.argv[2])
+db.execute('PRAGMA journal_mode = WAL')  # rosbag2's 'resilient' storage preset
+db.executescript('''
+CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL,
+    serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL);
+CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL,
+    timestamp INTEGER NOT NULL, data BLOB NOT NULL);
+INSERT INTO topics VALUES (1, '/imu/data_raw', 'sensor_msgs/msg/Imu', 'cdr', '');
+''')
+for k in range(int(sys.argv[3]) + int(sys.argv[4])):
+    if k == int(sys.argv[3]):
+        db.commit()
+    db.execute('INSERT INTO messages (topic_id, timestamp, data) VALUES (1, ?, ?)',
+               (START_NS + k * PERIOD_NS, imu_bytes(k)))
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_killed_wal_mode_db3_keeps_its_committed_messages(tmp_path):
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    process = subprocess.run([sys.executable, '-c', WAL_WRITER, str(ROOT), str(bag / 'bag.db3'),
+                              '400', '100'], timeout=60.0)
+    assert process.returncode == -signal.SIGKILL
+    assert (bag / 'bag.db3-wal').exists()
+    wal = (bag / 'bag.db3-wal').read_bytes()
+    (recovery,) = recover(bag)
+    assert [m.data for m in recovery.messages] == [imu_bytes(k) for k in range(400)]
+    assert (bag / 'bag.db3-wal').read_bytes() == wal  # replayed on a copy only
