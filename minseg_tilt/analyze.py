@@ -16,8 +16,8 @@ import math
 import pathlib
 import sys
 
-from minseg_tilt.bag_recovery import (describe, recover, RecoveryError, SIDE_FILES,
-                                      storage_files)
+from minseg_tilt.bag_recovery import (describe, pending, recover, RecoveryError,
+                                      SIDE_FILES, storage_files)
 from minseg_tilt.core.analysis import (Analysis, analyze, ESTIMATORS, make_params,
                                        params_from_ros_yaml, published_on_samples,
                                        SessionData)
@@ -114,17 +114,17 @@ def read_bag(path: pathlib.Path, imu_topic: str = IMU_TOPIC,
                             for c, received_ns, raw in reader.messages(connections=wanted)]
                 listed = sum(c.msgcount for c in wanted)
         except Exception as error:  # noqa: BLE001 - a damaged bag is recovered below
-            topics, messages = _recovered(path, 'an incomplete bag', warn, error)
+            topics, messages = _recovered(path, imu_topic, 'an incomplete bag', warn, error)
         else:
             if len(messages) < listed:  # rosbags misses some files ros2 bag wrote
                 topics, messages = _recovered(
-                    path, f'rosbags read {len(messages)} of the {listed} messages the bag '
-                    'lists; read from its storage files instead', warn)
+                    path, imu_topic, f'rosbags read {len(messages)} of the {listed} messages '
+                    'the bag lists; read from its storage files instead', warn)
     else:
         unclosed = (' without metadata.yaml' if path.is_dir()
                     and not (path / 'metadata.yaml').exists() else ' (its SQLite -journal '
                     'or -wal beside it)')
-        topics, messages = _recovered(path, 'an incomplete bag' + unclosed, warn)
+        topics, messages = _recovered(path, imu_topic, 'an incomplete bag' + unclosed, warn)
     messages = [m for m in messages if _wanted(m[0], m[1], imu_topic)]
     if topics.get(imu_topic, IMU_TYPE) != IMU_TYPE:
         raise InputError(f'{path}: {imu_topic} is a {topics[imu_topic]}, not a {IMU_TYPE}')
@@ -180,16 +180,16 @@ def _intact(path: pathlib.Path) -> bool:
     storage = storage_files(path) if path.is_dir() else [path]
     if path.is_dir() and storage and not (path / 'metadata.yaml').exists():
         return False
-    return not any(f.with_name(f.name + side).exists() for f in storage for side in SIDE_FILES)
+    return not any(pending(f, side) for f in storage for side in SIDE_FILES)
 
 
-def _recovered(path: pathlib.Path, why: str, warn, error: Exception | None = None
-               ) -> tuple[dict, list]:
-    """Return the topics and messages in the storage files; warn ``why`` in one line."""
+def _recovered(path: pathlib.Path, imu_topic: str, why: str, warn,
+               error: Exception | None = None) -> tuple[dict, list]:
+    """Return the topics and wanted messages in the storage files; warn ``why``, one line."""
     looks_like_bag = (bool(storage_files(path)) or (path / 'metadata.yaml').is_file()
                       if path.is_dir() else path.suffix in BAG_SUFFIXES)
     try:
-        recoveries = recover(path)
+        recoveries = recover(path, lambda t: _wanted(t.name, t.msgtype, imu_topic))
     except RecoveryError as reason:
         if not looks_like_bag:
             raise InputError(f'{path}: cannot read the bag: not a rosbag2 (a folder with '

@@ -19,7 +19,7 @@ import pathlib
 import shutil
 import sqlite3
 import tempfile
-from typing import BinaryIO
+from typing import BinaryIO, Callable
 
 from mcap.exceptions import McapError, RecordLengthLimitExceeded
 from mcap.records import Channel, Chunk, Footer, Message, Schema
@@ -64,9 +64,28 @@ class Recovery:
     storage_file: pathlib.Path
     storage: str  # 'mcap' or 'sqlite3'
     topics: list[Topic]
-    messages: list[BagMessage]
+    messages: list[BagMessage]  # of the topics asked for, in stored order
     complete: bool  # the file was closed cleanly and read to its end
     damage: str = ''  # where the damage starts, '' when complete
+    count: int = 0  # complete messages read, of every topic
+    span_ns: tuple[int, int] | None = None  # their first and last receive time
+
+
+class _Collector:
+    """The messages read so far: every one counted, those of the wanted topics kept."""
+
+    def __init__(self, keep: Callable[[Topic], bool] | None) -> None:
+        self.keep = keep
+        self.messages: list[BagMessage] = []
+        self.count = 0
+        self.span_ns: tuple[int, int] | None = None
+
+    def add(self, topic: Topic, log_time_ns: int, data: bytes) -> None:
+        self.count += 1
+        first, last = self.span_ns or (log_time_ns, log_time_ns)
+        self.span_ns = (min(first, log_time_ns), max(last, log_time_ns))
+        if self.keep is None or self.keep(topic):
+            self.messages.append(BagMessage(topic, log_time_ns, bytes(data)))
 
 
 def _utc(ns: int) -> str:
@@ -76,11 +95,11 @@ def _utc(ns: int) -> str:
 
 def describe(recoveries: list['Recovery']) -> str:
     """Return one line: messages recovered, their time span and where each damage starts."""
-    messages = [m for r in recoveries for m in r.messages]
-    parts = [f'recovered {len(messages)} messages']
-    if messages:
-        first = min(m.log_time_ns for m in messages)
-        last = max(m.log_time_ns for m in messages)
+    spans = [r.span_ns for r in recoveries if r.span_ns]
+    parts = [f'recovered {sum(r.count for r in recoveries)} messages']
+    if spans:
+        first = min(s[0] for s in spans)
+        last = max(s[1] for s in spans)
         parts.append(f'{_utc(first)} to {_utc(last)} ({(last - first) / 1e9:.3f} s)')
     damages = [f'{r.storage_file.name}: {r.damage}' for r in recoveries if r.damage]
     return ', '.join(parts) + ('; ' + '; '.join(damages) if damages else '')
@@ -92,12 +111,14 @@ def storage_files(folder: pathlib.Path) -> list[pathlib.Path]:
                   key=lambda f: (len(f.name), f.name))
 
 
-def recover(path: pathlib.Path) -> list[Recovery]:
+def recover(path: pathlib.Path, keep: Callable[[Topic], bool] | None = None
+            ) -> list[Recovery]:
     """
     Return what every storage file of ``path`` (a bag folder, or one .mcap/.db3) holds.
 
-    Raise RecoveryError when there is no storage file, no file is a bag, or no message
-    survives.
+    Only the messages of the topics ``keep`` accepts (default: all) are kept in memory;
+    every message is counted. Raise RecoveryError when there is no storage file, no file
+    is a bag, or no message survives.
     """
     files = storage_files(path) if path.is_dir() else [path]
     if not files:
@@ -105,10 +126,10 @@ def recover(path: pathlib.Path) -> list[Recovery]:
     recoveries = []
     for storage_file in files:
         if storage_file.suffix == '.db3' or _starts_with(storage_file, SQLITE_MAGIC):
-            recoveries.append(recover_sqlite3(storage_file))
+            recoveries.append(recover_sqlite3(storage_file, keep))
         else:
-            recoveries.append(recover_mcap(storage_file))
-    if not any(r.messages for r in recoveries):
+            recoveries.append(recover_mcap(storage_file, keep))
+    if not any(r.count for r in recoveries):
         reasons = '; '.join(f'{r.storage_file.name}: {r.damage or "no messages"}'
                             for r in recoveries)
         raise RecoveryError(f'no complete message to recover ({reasons})')
@@ -139,7 +160,8 @@ class _StrictReader:
         return data
 
 
-def recover_mcap(path: pathlib.Path) -> Recovery:
+def recover_mcap(path: pathlib.Path, keep: Callable[[Topic], bool] | None = None
+                 ) -> Recovery:
     """
     Return the messages of every complete record of an .mcap, cut or not.
 
@@ -157,7 +179,7 @@ def recover_mcap(path: pathlib.Path) -> Recovery:
                               record_size_limit=size)
         schemas: dict[int, Schema] = {}
         topics: dict[int, Topic] = {}
-        messages: list[BagMessage] = []
+        collected = _Collector(keep)
         good_end = len(MCAP_MAGIC)  # bytes known to be whole records
         complete, damage = False, ''
         try:
@@ -174,10 +196,11 @@ def recover_mcap(path: pathlib.Path) -> Recovery:
                     elif isinstance(item, Message):
                         if item.channel_id not in new_topics:
                             raise McapError(f'a message of unknown channel {item.channel_id}')
-                        new_messages.append(BagMessage(new_topics[item.channel_id],
-                                                       item.log_time, bytes(item.data)))
+                        new_messages.append((new_topics[item.channel_id], item.log_time,
+                                             item.data))
                 schemas, topics = new_schemas, new_topics
-                messages += new_messages
+                for message in new_messages:
+                    collected.add(*message)
                 good_end = strict.position
                 complete = isinstance(record, Footer)
         except (_CutFile, RecordLengthLimitExceeded):  # a record longer than the file is cut
@@ -192,7 +215,8 @@ def recover_mcap(path: pathlib.Path) -> Recovery:
                 complete, good_end = False, size
             damage = (f'damage starts at byte {good_end} of {size} '
                       f'({type(error).__name__}: {error})')
-    return Recovery(path, 'mcap', list(topics.values()), messages, complete, damage)
+    return Recovery(path, 'mcap', list(topics.values()), collected.messages, complete, damage,
+                    collected.count, collected.span_ns)
 
 
 def _mcap_topic(channel: Channel, schemas: dict[int, Schema]) -> Topic:
@@ -205,7 +229,8 @@ def _mcap_topic(channel: Channel, schemas: dict[int, Schema]) -> Topic:
                  msgdef_encoding=schema.encoding if schema else 'ros2msg')
 
 
-def recover_sqlite3(path: pathlib.Path) -> Recovery:
+def recover_sqlite3(path: pathlib.Path, keep: Callable[[Topic], bool] | None = None
+                    ) -> Recovery:
     """
     Return the committed messages of a .db3, read in insertion order up to any damage.
 
@@ -214,7 +239,7 @@ def recover_sqlite3(path: pathlib.Path) -> Recovery:
     """
     if not _starts_with(path, SQLITE_MAGIC):
         raise RecoveryError(f'{path.name} is not an SQLite database (no SQLite header)')
-    sides = [s for s in SIDE_FILES if path.with_name(path.name + s).is_file()]
+    sides = [s for s in SIDE_FILES if pending(path, s)]
     size = path.stat().st_size
     whole = size - size % _page_size(path)
     with tempfile.TemporaryDirectory(prefix='bag_recovery_') as folder:
@@ -235,9 +260,15 @@ def recover_sqlite3(path: pathlib.Path) -> Recovery:
         try:
             # a cut file holds fewer pages than its header says: read what is there
             connection.execute('PRAGMA writable_schema = ON')
-            return _read_sqlite3(connection, path, database, sides)
+            return _read_sqlite3(connection, path, database, sides, _Collector(keep))
         finally:
             connection.close()
+
+
+def pending(database: pathlib.Path, side: str) -> bool:
+    """Return whether SQLite's ``side`` file ('-journal', '-wal') of a .db3 holds anything."""
+    side_file = database.with_name(database.name + side)
+    return side_file.is_file() and side_file.stat().st_size > 0
 
 
 def _page_size(path: pathlib.Path) -> int:
@@ -260,7 +291,8 @@ class _Limited:
 
 
 def _read_sqlite3(connection: sqlite3.Connection, path: pathlib.Path,
-                  database: pathlib.Path, sides: list[str]) -> Recovery:
+                  database: pathlib.Path, sides: list[str], collected: _Collector
+                  ) -> Recovery:
     connection.row_factory = sqlite3.Row
     try:
         tables = {row[0] for row in connection.execute(
@@ -295,25 +327,24 @@ def _read_sqlite3(connection: sqlite3.Connection, path: pathlib.Path,
                 msgdef=msgdef, msgdef_encoding=encoding)
     except sqlite3.DatabaseError as error:
         raise RecoveryError(f'{path.name}: the topics cannot be read ({error})') from None
-    messages: list[BagMessage] = []
     cursor = connection.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id')
     damaged = ''
     while not damaged:
         try:
             row = cursor.fetchone()  # one by one: a failing batch would lose its good rows
         except sqlite3.DatabaseError as error:
-            damaged = f'unreadable after message {len(messages)} ({error})'
+            damaged = f'unreadable after message {collected.count} ({error})'
             break
         if row is None:
             break
         topic_id, timestamp, data = row
         if topic_id not in topics or not isinstance(timestamp, int) or not isinstance(
                 data, bytes):
-            damaged = f'message {len(messages) + 1} is malformed (topic id {topic_id})'
+            damaged = f'message {collected.count + 1} is malformed (topic id {topic_id})'
         else:
-            messages.append(BagMessage(topics[topic_id], timestamp, data))
+            collected.add(topics[topic_id], timestamp, data)
     if damaged:
         notes.append(damaged)
     complete = not notes
-    return Recovery(path, 'sqlite3', list(topics.values()), messages, complete,
-                    '; '.join(notes))
+    return Recovery(path, 'sqlite3', list(topics.values()), collected.messages, complete,
+                    '; '.join(notes), collected.count, collected.span_ns)

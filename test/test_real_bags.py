@@ -26,7 +26,9 @@ def reference(path: pathlib.Path) -> list[tuple[str, int, bytes]]:
         with path.open('rb') as stream:  # the mcap library's summary-indexed reader
             return [(channel.topic, message.log_time, message.data) for _, channel, message
                     in make_reader(stream).iter_messages(log_time_order=False)]
-    connection = sqlite3.connect(f'file:{path}?mode=ro', uri=True)
+    # immutable: a reader of a WAL-mode database (talker.db3 is one) would create -shm and
+    # -wal files beside it
+    connection = sqlite3.connect(f'file:{path}?mode=ro&immutable=1', uri=True)
     try:
         return [(name, stamp, data) for name, stamp, data in connection.execute(
             'SELECT topics.name, messages.timestamp, messages.data FROM messages '
@@ -45,6 +47,9 @@ def test_every_message_of_a_real_bag_is_read_in_its_stored_order(name):
     assert len(expected) in (20, 3177)
     assert recovered(DATA / name) == expected
     assert all(r.complete for r in recover(DATA / name))
+    assert sorted(p.name for p in (DATA / name).iterdir()) == sorted(  # nothing written there
+        [f.name for f in storage_files(DATA / name)]
+        + (['metadata.yaml'] if 'talker' in name else []))
 
 
 @pytest.mark.parametrize('name', ['rosbag2_talker_mcap', 'rosbag2_talker_sqlite3',
