@@ -100,9 +100,9 @@ class BagWriter:
     A rosbag2 being written, one connection per topic, by a thread of its own.
 
     Every storage call happens on that thread (sqlite3 connections belong to the thread that
-    made them), so any thread may add topics and write. With ``flush_period`` > 0 s, a
-    message is on disk (fsync'ed) at most ``FLUSH_BUDGET * flush_period`` s after the
-    thread took it; 0 flushes only at ``close``. ``close`` drains what is queued, finishes
+    made them), so any thread may add topics and write. With ``flush_period`` > 0 s, the
+    flush (write and fsync) that puts a message on disk starts at most
+    ``FLUSH_BUDGET * flush_period`` s after the thread took it; 0 flushes only at ``close``. ``close`` drains what is queued, finishes
     the storage file and writes metadata.yaml.
     """
 
@@ -157,7 +157,10 @@ class BagWriter:
             if self.error is not None:
                 continue
             try:
-                self._flush() if job is _FLUSH else job()
+                if job is _FLUSH:
+                    self._flush()
+                else:
+                    job()
             except Exception as error:  # noqa: BLE001 - kept; close() raises it
                 self.error, deadline = error, None  # drain the queue until close
                 continue
