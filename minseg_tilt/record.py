@@ -102,8 +102,8 @@ class BagWriter:
     Every storage call happens on that thread (sqlite3 connections belong to the thread that
     made them), so any thread may add topics and write. With ``flush_period`` > 0 s, the
     flush (write and fsync) that puts a message on disk starts at most
-    ``FLUSH_BUDGET * flush_period`` s after the thread took it; 0 flushes only at ``close``. ``close`` drains what is queued, finishes
-    the storage file and writes metadata.yaml.
+    ``FLUSH_BUDGET * flush_period`` s after the thread took it; 0 flushes only at ``close``.
+    ``close`` drains what is queued, finishes the storage file and writes metadata.yaml.
     """
 
     def __init__(self, path: str | pathlib.Path, storage: str = 'mcap',
