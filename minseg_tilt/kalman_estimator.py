@@ -7,7 +7,8 @@ Beside the tilt it publishes the x component of the gyro bias it has learned on
 
 import dataclasses
 
-from minseg_tilt.core.kalman import KALMAN_RANGES, KalmanParams, TiltKalman
+from minseg_tilt.core.compiled import COMPILED
+from minseg_tilt.core.kalman import KALMAN_RANGES, KalmanParams, TiltKalman, warm_up
 from minseg_tilt.estimator_node import BIAS_AND_TIMING_SPECS, EstimatorNode, TILT_QOS
 from minseg_tilt.parameters import Spec
 from minseg_tilt.spin import main_for
@@ -61,6 +62,11 @@ class KalmanEstimatorNode(EstimatorNode):
     def __init__(self, **kwargs) -> None:
         super().__init__('kalman_estimator', TiltKalman, 'tilt/kalman', KALMAN_SPECS, **kwargs)
         self._bias_publisher = self.create_publisher(Float64, 'tilt/kalman/gyro_bias', TILT_QOS)
+        if not COMPILED:
+            self.get_logger().warning(
+                'numba is not installed: the Kalman filter runs as plain Python (the same '
+                'numbers, about 3x the CPU per sample; pip install -r requirements.txt)')
+        warm_up()   # compile (or load the cached kernel) now, not on the first sample
 
     def _params(self, values: dict) -> KalmanParams:
         fields = {f.name for f in dataclasses.fields(KalmanParams)}

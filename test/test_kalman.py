@@ -1,11 +1,13 @@
 """Tests of the tilt Kalman filter and the complementary filter with options."""
 
+import copy
 import dataclasses
 import math
 from pathlib import Path
 
 from minseg_tilt.core.estimators import ComplementaryFilter, EstimatorParams
-from minseg_tilt.core.kalman import gains, KalmanParams, rotations, TiltKalman
+from minseg_tilt.core.kalman import coefficients, KalmanParams, TiltKalman
+from minseg_tilt.core.kalman_kernel import gains
 from minseg_tilt.core.recordings import find_recordings, load_recording
 from minseg_tilt.core.recursion import linear_recursion
 import numpy as np
@@ -37,14 +39,6 @@ def test_linear_recursion_equals_the_loop():
     for k in range(1, 50):
         x.append(m[k] @ x[-1] + c[k])
     np.testing.assert_allclose(linear_recursion(m, c), np.array(x), rtol=1e-12, atol=1e-12)
-
-
-def test_rotations_match_the_matrix_exponential():
-    from scipy.linalg import expm
-    phi = np.array([[0.3, -0.2, 0.1], [1e-6, 0.0, -2e-6], [0.0, 0.0, 0.0]])
-    for p, r in zip(phi, rotations(phi)):
-        skew = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
-        np.testing.assert_allclose(r, expm(skew), atol=1e-14)
 
 
 def test_still_sensor_learns_the_whole_bias_at_rest_and_holds_the_tilt():
@@ -196,24 +190,78 @@ def test_recording_batch_equals_per_sample():
 
 
 def test_accelerometer_weight_falls_with_the_unexplained_acceleration():
-    p = KalmanParams(accel_disturbance_time=0.1)
-    dt = np.full(3, 0.01)
-    noise_floor = p.accel_noise_density ** 2 / 0.01
-    g = gains(dt, np.array([noise_floor, 1.0, 100.0]), np.zeros(3, bool), np.full(3, 1e6), p)
-    assert g.angle[0] > g.angle[1] > g.angle[2]
-    assert g.bias[0] > g.bias[1] > g.bias[2]
-    off = gains(dt, np.array([100.0] * 3), np.zeros(3, bool), np.full(3, 1e6), KalmanParams())
-    np.testing.assert_allclose(off.angle, g.angle[0])
+    c = coefficients(KalmanParams(accel_disturbance_time=0.1))
+    noise_floor = KalmanParams().accel_noise_density ** 2 / 0.01
+    g = [gains(0.01, power, False, 1e6, c) for power in (noise_floor, 1.0, 100.0)]
+    assert g[0][0] > g[1][0] > g[2][0]       # angle gain
+    assert g[0][1] > g[1][1] > g[2][1]       # bias gain
+    off = gains(0.01, 100.0, False, 1e6, coefficients(KalmanParams()))
+    assert off[0] == pytest.approx(g[0][0], rel=1e-12)
 
 
 def test_growing_memory_gains_start_the_filter_and_hand_over_to_steady_state():
     p = KalmanParams()
-    n = np.array([2.0, 10.0, 1e7])
-    g = gains(np.full(3, 0.01), np.zeros(3), np.zeros(3, bool), n, p)
-    np.testing.assert_allclose(g.angle[:2], 2 * (2 * n[:2] - 1) / (n[:2] * (n[:2] + 1)))
-    assert g.angle[2] == pytest.approx(-math.expm1(-0.01 * math.sqrt(
+    c = coefficients(p)
+    for n in (2.0, 10.0):
+        assert gains(0.01, 0.0, False, n, c)[0] == pytest.approx(
+            2 * (2 * n - 1) / (n * (n + 1)), rel=1e-12)
+    assert gains(0.01, 0.0, False, 1e7, c)[0] == pytest.approx(-math.expm1(-0.01 * math.sqrt(
         p.gyro_noise_density ** 2 / (p.accel_noise_density / p.gravity) ** 2
         + 2 * p.gyro_bias_walk / (p.accel_noise_density / p.gravity))))
+
+
+def test_saturated_sample_gets_no_bias_gain_and_trusts_the_accelerometer_more():
+    c = coefficients(KalmanParams())
+    clipped, free = gains(0.01, 0.0, True, 1e6, c), gains(0.01, 0.0, False, 1e6, c)
+    assert clipped[1] == 0.0 < free[1]
+    assert clipped[0] > free[0]
+
+
+def test_retuning_live_uses_only_the_new_tuning_from_the_next_sample():
+    from minseg_tilt.core import kalman_kernel
+    t, gyro, accel = still(n=600)
+    gyro[:, 0] += 2.0 * np.sin(3.0 * t)
+    accel[:, 1] += 3.0 * np.sin(11.0 * t)
+    first, second = KalmanParams(), KalmanParams(accel_lowpass_time=0.2, gyro_bias_walk=1e-3)
+    f = TiltKalman(first)
+    for sample in zip(t[:300], gyro[:300], accel[:300]):
+        f.update(*sample)
+    fresh = TiltKalman(second)      # the same filter state, cache empty, the new tuning
+    fresh._state = np.array(f._state, dtype=float)
+    fresh._state[kalman_kernel.CACHE_DT] = 0.0
+    fresh._timer = copy.deepcopy(f._timer)
+    f.params = second
+    out = [f.update(*sample) for sample in zip(t[300:], gyro[300:], accel[300:])]
+    expected = [fresh.update(*sample) for sample in zip(t[300:], gyro[300:], accel[300:])]
+    np.testing.assert_array_equal(out, expected)
+
+
+PLAIN_PYTHON = """
+import sys
+sys.modules['numba'] = None          # as if numba were not installed
+import numpy as np
+from minseg_tilt.core.compiled import COMPILED
+from minseg_tilt.core.kalman import TiltKalman
+data = np.load(sys.argv[1])
+angle, bias = TiltKalman.batch_states(data['t'], data['gyro'], data['accel'])
+np.savez(sys.argv[2], angle=angle, bias=bias, compiled=COMPILED)
+"""
+
+
+def test_without_numba_the_plain_python_kernel_gives_the_same_numbers(tmp_path):
+    import subprocess
+    import sys
+    t, gyro, accel = still(n=2000)
+    gyro[:, 0] += 1.5 * np.sin(2.0 * t)
+    accel[:, 2] += 2.0 * np.sin(9.0 * t)
+    np.savez(tmp_path / 'in.npz', t=t, gyro=gyro, accel=accel)
+    subprocess.run([sys.executable, '-c', PLAIN_PYTHON, str(tmp_path / 'in.npz'),
+                    str(tmp_path / 'out.npz')], check=True, cwd=Path(__file__).parents[1])
+    out = np.load(tmp_path / 'out.npz')
+    assert not out['compiled']
+    angle, bias = TiltKalman.batch_states(t, gyro, accel)
+    np.testing.assert_allclose(out['angle'], angle, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out['bias'], bias, rtol=0, atol=1e-12)
 
 
 def test_options_filter_upside_down_with_spikes_stays_on_its_branch():

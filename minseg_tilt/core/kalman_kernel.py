@@ -1,0 +1,270 @@
+"""
+The tilt Kalman filter's per-sample recursion in plain scalar arithmetic.
+
+One function, :func:`step`, advances the whole filter state by one sample; :func:`run`
+loops it over arrays. Both are compiled by numba when it is installed
+(:mod:`minseg_tilt.core.compiled`), so the per-sample ``TiltKalman.update`` and the batch
+run the very same machine code and agree to the last bit; without numba they run as plain
+Python with the same numbers. The equations are documented in
+:mod:`minseg_tilt.core.kalman`; the code here only keeps them in floats, without numpy on
+3-vectors (a numpy call on a 3-vector costs about a microsecond, the arithmetic nanoseconds).
+
+The state ``x`` (float64 array or list, :data:`STATE_SIZE`) and the coefficients ``c``
+(:func:`minseg_tilt.core.kalman.coefficients`, :data:`COEFFICIENT_SIZE`) are flat so that a
+compiled call takes them without conversion.
+"""
+
+import math
+
+from minseg_tilt.core.compiled import njit
+
+# state x: indices
+U = 0            # u (3): up direction in the sensor frame, in g
+B = 3            # b (3): gyro bias, rad/s
+F = 6            # f (3): the accelerometer pre-filter, in g
+V = 9            # ū (3): the bias-free reference up direction, in g
+REST_BIAS = 12   # b_r (3): the rest bias, rad/s
+REST_LOW = 15    # l (6): the rest detector's low pass of ω (rad/s) and a (m/s²)
+POWER = 21       # s: the disturbance power, m²/s⁴
+COUNT = 22       # n: samples since the seed
+CLOCK = 23       # s since the first sample (integrated steps only)
+LAST_MOTION = 24  # s, the clock at the last sample that was not still
+REST_COUNT = 25  # rest samples seen so far
+# what depends on dt alone, kept for the next samples of the same dt to 1e-9 (the usual case)
+CACHE_DT = 26       # s, the dt they were computed for (0 = none)
+BETA_POWER = 27     # exp(−dt/T_w)
+BETA_REST = 28      # exp(−dt/T_l)
+REST_FLOOR = 29     # 1 − exp(−dt·K_b/N_g)
+K_LOWPASS = 30      # 1 − exp(−dt/T_f)
+STEADY_ANGLE = 31   # steady-state g₁, undisturbed and unsaturated
+STEADY_BIAS = 32    # steady-state g₂
+STEADY_REF = 33     # steady-state k_ref
+STATE_SIZE = 34
+
+# coefficients c: indices
+GYRO_NOISE = 0        # N_g, rad/s/√Hz
+BIAS_WALK = 1         # K_b, rad/s/√s
+ACCEL_NOISE = 2       # N_a, m/s²/√Hz
+LOWPASS_TIME = 3      # T_f, s (0 = no pre-filter)
+REST_GYRO = 4         # ω_r, rad/s
+REST_ACCEL = 5        # a_r, m/s²
+REST_TIME = 6         # T_r, s
+REST_FILTER = 7       # T_l, s
+DISTURBANCE_TIME = 8  # T_d, s
+WINDOW = 9            # T_w, s (> 0)
+SATURATION = 10       # rad/s: a gyro axis at or above it is clipped (0 = never)
+FULL_SCALE = 11       # rad/s, the gyro full scale
+GRAVITY = 12          # g, m/s²
+ACCEL_BIAS_Y = 13     # m/s²
+ACCEL_BIAS_Z = 14     # m/s²
+COEFFICIENT_SIZE = 15
+
+
+@njit
+def steady_gains(dt: float, q_g: float, r: float, q_b: float) -> tuple[float, float, float]:
+    """
+    Return the steady-state (g₁, g₂, k_ref) for dt (s), q_g (rad²/s), r (rad²·s), q_b (rad²/s³).
+
+    k₁ = √(q_g/r + 2√(q_b/r)), k₂ = √(q_b/r); g₁ = 1 − exp(−k₁·dt), g₂ = k₂·dt; k_ref is the
+    exact discrete steady state of θ(k) = θ(k−1) + w, z = θ + v (the reference stage).
+    """
+    q = q_g * dt
+    r_k = r / dt
+    prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r_k))
+    k2 = math.sqrt(q_b / r)
+    k1 = math.sqrt(q_g / r + 2.0 * k2)
+    return -math.expm1(-k1 * dt), k2 * dt, prior / (prior + r_k)
+
+
+@njit
+def gains(dt: float, power: float, saturated: bool, count: float,
+          c) -> tuple[float, float, float]:
+    """
+    Return (g₁, g₂, k_ref) for a step dt (s), disturbance power s (m²/s⁴), sample count n.
+
+    g₁ and g₂ (1/s) are the gains of the angle and the bias, k_ref the gain of the
+    bias-free reference stage (:func:`steady_gains`). Until the steady state takes over,
+    the growing-memory gains of a constant angle and bias, 2(2n − 1)/(n(n + 1)) and
+    6/(n(n + 1)·dt), are used (:func:`memory_gains`), weighted down by the same
+    disturbance factor as the accelerometer noise. A saturated sample gets no bias gain.
+    """
+    if dt <= 0.0:
+        dt = 1.0   # a seeding sample (dt = 0) uses no gain
+    noise = c[ACCEL_NOISE] * c[ACCEL_NOISE]
+    # the accelerometer's own noise in (|a| − g)² (per-sample variance N_a²/dt) is no motion
+    disturbance = c[DISTURBANCE_TIME] * max(power - noise / dt, 0.0)
+    r = (noise + disturbance) / (c[GRAVITY] * c[GRAVITY])           # rad²·s
+    q_g = c[GYRO_NOISE] * c[GYRO_NOISE]                              # rad²/s
+    if saturated:
+        q_g += c[FULL_SCALE] * c[FULL_SCALE] * dt
+    angle, bias, reference = steady_gains(dt, q_g, r, c[BIAS_WALK] * c[BIAS_WALK])
+    return memory_gains(angle, bias, reference, noise / (noise + disturbance), count, dt,
+                        saturated)
+
+
+@njit
+def memory_gains(angle: float, bias: float, reference: float, weight: float, count: float,
+                 dt: float, saturated: bool) -> tuple[float, float, float]:
+    """Return the steady gains raised to the growing-memory ones of n = count samples."""
+    n = max(count, 1.0)
+    memory = n * (n + 1.0)
+    angle = min(max(angle, weight * 2.0 * (2.0 * n - 1.0) / memory), 1.0)
+    bias = 0.0 if saturated else max(bias, weight * 6.0 / (memory * dt))
+    return angle, bias, max(reference, weight / n)
+
+
+@njit
+def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
+         ax: float, ay: float, az: float) -> float:
+    """
+    Advance the state x by one sample and return the tilt θ = atan2(u_y, u_z) (rad).
+
+    ``ok`` is True on an integrated step of dt (s), False on a seed (the first sample, or the
+    first after a gap: dt is then 0); gyro in rad/s, accel in m/s², sensor frame.
+    """
+    g = c[GRAVITY]
+    ay -= c[ACCEL_BIAS_Y]
+    az -= c[ACCEL_BIAS_Z]
+    # measurement: the specific force in g, and | |a| − g |² (m²/s⁴)
+    mx, my, mz = ax / g, ay / g, az / g
+    excess = math.sqrt(ax * ax + ay * ay + az * az) - g
+    if ok and abs(dt - x[CACHE_DT]) > 1e-9 * dt:   # stamps jitter by a few ulp
+        _cache(x, c, dt)
+    beta = x[BETA_POWER] if ok else 0.0
+    power = beta * x[POWER] + (1.0 - beta) * excess * excess
+    x[POWER] = power
+    count = x[COUNT] + 1.0 if ok else 1.0
+    x[COUNT] = count
+
+    # rest detection: the low pass l of (ω, a), still while both stay near it
+    beta = x[BETA_REST] if ok else 0.0
+    keep = 1.0 - beta
+    lgx = beta * x[REST_LOW] + keep * gx
+    lgy = beta * x[REST_LOW + 1] + keep * gy
+    lgz = beta * x[REST_LOW + 2] + keep * gz
+    lax = beta * x[REST_LOW + 3] + keep * ax
+    lay = beta * x[REST_LOW + 4] + keep * ay
+    laz = beta * x[REST_LOW + 5] + keep * az
+    x[REST_LOW], x[REST_LOW + 1], x[REST_LOW + 2] = lgx, lgy, lgz
+    x[REST_LOW + 3], x[REST_LOW + 4], x[REST_LOW + 5] = lax, lay, laz
+    w_r = c[REST_GYRO]
+    still = (ok
+             and (gx - lgx) ** 2 + (gy - lgy) ** 2 + (gz - lgz) ** 2 < w_r * w_r
+             and ((ax - lax) ** 2 + (ay - lay) ** 2 + (az - laz) ** 2
+                  < c[REST_ACCEL] * c[REST_ACCEL])
+             and abs(lgx) < w_r and abs(lgy) < w_r and abs(lgz) < w_r)
+    clock = x[CLOCK] + dt
+    x[CLOCK] = clock
+    if not still:
+        x[LAST_MOTION] = clock
+    rest_gain = 0.0
+    if still and clock - x[LAST_MOTION] >= c[REST_TIME]:
+        x[REST_COUNT] += 1.0
+        rest_gain = max(x[REST_FLOOR], 1.0 / x[REST_COUNT])
+    rbx = (1.0 - rest_gain) * x[REST_BIAS] + rest_gain * lgx
+    rby = (1.0 - rest_gain) * x[REST_BIAS + 1] + rest_gain * lgy
+    rbz = (1.0 - rest_gain) * x[REST_BIAS + 2] + rest_gain * lgz
+    x[REST_BIAS], x[REST_BIAS + 1], x[REST_BIAS + 2] = rbx, rby, rbz
+
+    saturation = c[SATURATION]
+    saturated = saturation > 0.0 and (
+        abs(gx) >= saturation or abs(gy) >= saturation or abs(gz) >= saturation)
+    if ok and not saturated and c[DISTURBANCE_TIME] == 0.0:   # the steady gains are cached
+        angle_gain, bias_gain, reference_gain = memory_gains(
+            x[STEADY_ANGLE], x[STEADY_BIAS], x[STEADY_REF], 1.0, count, dt, False)
+    else:
+        angle_gain, bias_gain, reference_gain = gains(dt, power, saturated, count, c)
+
+    # A_r = exp(−[(ω − b_r)·dt]×) (Rodrigues): A·w = κ·w + s·(φ × w) + k·(φ·w)·φ
+    if ok:
+        px, py, pz = -(gx - rbx) * dt, -(gy - rby) * dt, -(gz - rbz) * dt
+        theta2 = px * px + py * py + pz * pz
+        if theta2 < 1e-4:   # the series to θ⁶: exact in double below 0.01 rad
+            s = 1.0 - theta2 / 6.0 * (1.0 - theta2 / 20.0 * (1.0 - theta2 / 42.0))
+            k = 0.5 * (1.0 - theta2 / 12.0 * (1.0 - theta2 / 30.0 * (1.0 - theta2 / 56.0)))
+        else:
+            theta = math.sqrt(theta2)
+            s = math.sin(theta) / theta
+            k = (1.0 - math.cos(theta)) / theta2
+        kappa = 1.0 - k * theta2
+    else:
+        px = py = pz = s = k = kappa = 0.0   # a seed: A = 0, nothing is propagated
+
+    # the pre-filter f = (1 − k_f)·A_r·f + k_f·a/g; a clipped rate restarts it from a/g
+    if c[LOWPASS_TIME] <= 0.0:
+        fx, fy, fz = mx, my, mz
+    else:
+        k_f = x[K_LOWPASS] if ok and not saturated else 1.0
+        wx, wy, wz = x[F], x[F + 1], x[F + 2]
+        dot = k * (px * wx + py * wy + pz * wz)
+        fx = (1.0 - k_f) * (kappa * wx + s * (py * wz - pz * wy) + dot * px) + k_f * mx
+        fy = (1.0 - k_f) * (kappa * wy + s * (pz * wx - px * wz) + dot * py) + k_f * my
+        fz = (1.0 - k_f) * (kappa * wz + s * (px * wy - py * wx) + dot * pz) + k_f * mz
+    x[F], x[F + 1], x[F + 2] = fx, fy, fz
+
+    # the bias-free reference ū = (1 − k_ref)·A_r·ū + k_ref·f
+    k_ref = reference_gain if ok else 1.0
+    wx, wy, wz = x[V], x[V + 1], x[V + 2]
+    dot = k * (px * wx + py * wy + pz * wz)
+    vx = (1.0 - k_ref) * (kappa * wx + s * (py * wz - pz * wy) + dot * px) + k_ref * fx
+    vy = (1.0 - k_ref) * (kappa * wy + s * (pz * wx - px * wz) + dot * py) + k_ref * fy
+    vz = (1.0 - k_ref) * (kappa * wz + s * (px * wy - py * wx) + dot * pz) + k_ref * fz
+    x[V], x[V + 1], x[V + 2] = vx, vy, vz
+    norm = math.sqrt(vx * vx + vy * vy + vz * vz)
+    rx, ry, rz = vx / norm, vy / norm, vz / norm
+
+    # propagation u⁻ = A_r·u + dt·((b − b_r) × ū), correction with e = f − u⁻
+    g1 = angle_gain if ok else 1.0
+    g2 = bias_gain if ok else 0.0
+    ux, uy, uz = x[U], x[U + 1], x[U + 2]
+    bx, by, bz = x[B], x[B + 1], x[B + 2]
+    dot = k * (px * ux + py * uy + pz * uz)
+    dx, dy, dz = (bx - rbx) * dt, (by - rby) * dt, (bz - rbz) * dt
+    ux_ = kappa * ux + s * (py * uz - pz * uy) + dot * px + (dy * rz - dz * ry)
+    uy_ = kappa * uy + s * (pz * ux - px * uz) + dot * py + (dz * rx - dx * rz)
+    uz_ = kappa * uz + s * (px * uy - py * ux) + dot * pz + (dx * ry - dy * rx)
+    ex, ey, ez = fx - ux_, fy - uy_, fz - uz_
+    ux, uy, uz = ux_ + g1 * ex, uy_ + g1 * ey, uz_ + g1 * ez
+    bx += g2 * (ry * ez - rz * ey)
+    by += g2 * (rz * ex - rx * ez)
+    bz += g2 * (rx * ey - ry * ex)
+    if rest_gain > 0.0:   # at rest the gyro reads the bias: b = (1 − g_r)·b + g_r·l_ω
+        bx = (1.0 - rest_gain) * bx + rest_gain * lgx
+        by = (1.0 - rest_gain) * by + rest_gain * lgy
+        bz = (1.0 - rest_gain) * bz + rest_gain * lgz
+    x[U], x[U + 1], x[U + 2] = ux, uy, uz
+    x[B], x[B + 1], x[B + 2] = bx, by, bz
+    return math.atan2(uy, uz)
+
+
+@njit
+def _cache(x, c, dt: float) -> None:
+    """Compute what depends on dt (s) alone into the state's cache."""
+    x[CACHE_DT] = dt
+    x[BETA_POWER] = math.exp(-dt / c[WINDOW])
+    x[BETA_REST] = math.exp(-dt / c[REST_FILTER])
+    x[REST_FLOOR] = 1.0
+    if c[GYRO_NOISE] > 0.0:
+        x[REST_FLOOR] = -math.expm1(-dt * c[BIAS_WALK] / c[GYRO_NOISE])
+    if c[LOWPASS_TIME] > 0.0:
+        x[K_LOWPASS] = -math.expm1(-dt / c[LOWPASS_TIME])
+    noise = c[ACCEL_NOISE] * c[ACCEL_NOISE]
+    r = noise / (c[GRAVITY] * c[GRAVITY])
+    x[STEADY_ANGLE], x[STEADY_BIAS], x[STEADY_REF] = steady_gains(
+        dt, c[GYRO_NOISE] * c[GYRO_NOISE], r, c[BIAS_WALK] * c[BIAS_WALK])
+
+
+@njit
+def run(x, c, ok, dt, gyro, accel, angle, bias) -> None:
+    """
+    Run :func:`step` over every sample, writing θ (rad) to angle and b (rad/s) to bias.
+
+    ``ok`` (N,) bool and ``dt`` (N,) s are the step kinds and sizes, gyro (N, 3) rad/s and
+    accel (N, 3) m/s² the readings, angle (N,) and bias (N, 3) the outputs.
+    """
+    for i in range(len(dt)):
+        angle[i] = step(x, c, ok[i], dt[i], gyro[i, 0], gyro[i, 1], gyro[i, 2],
+                        accel[i, 0], accel[i, 1], accel[i, 2])
+        bias[i, 0] = x[B]
+        bias[i, 1] = x[B + 1]
+        bias[i, 2] = x[B + 2]
