@@ -1,11 +1,17 @@
 """
 Accuracy benchmark: every minseg_tilt estimator and the published peers on recorded data.
 
-Runs on every recording CSV of the shared data folder and on the simulated lab session,
-scores with the convention of shared/data/README.md (RMS of the wrapped tilt error, degrees)
-and prints one table: recordings by estimators, plus each estimator's median over the real
-recordings and its batch throughput. Writes accuracy.md, accuracy.json and the error plot
-of the worst recording into --out.
+Runs on every recording CSV under the data folder (bench/datasets.py: symlinked folders
+followed, any letter case of .csv, names relative to the folder) and on the simulated lab
+session, scores with the convention of shared/data/README.md (RMS of the wrapped tilt error,
+degrees) and prints one table: recordings by estimators, then per estimator its median over
+the real recordings, on how many it is the best, its worst recording and its batch
+throughput. The peers that take one fixed sample time (VQF, ahrs' complementary) get the
+median spacing of the stamps, and are scored again on the recording resampled to uniform
+steps (the ``@uniform`` columns). Then the per-sample cost of TiltKalman.update beside the
+complementary filter and VQF's update, and the batch throughput beside VQF's updateBatch,
+measured in the same run (bench/speed.py). Writes accuracy.md, accuracy.json and the error
+plot of the worst recording into --out.
 
 Usage: ``./run bench accuracy [--out DIR] [--data DIR] [--sim-rate HZ]``.
 """
@@ -21,20 +27,25 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
+from datasets import DataError, is_uniform, load_all, nominal_period  # noqa: E402
+from datasets import resampled  # noqa: E402
 from minseg_tilt.core.estimators import AccelTilt, ComplementaryFilter  # noqa: E402
 from minseg_tilt.core.estimators import EstimatorParams, GyroIntegrator  # noqa: E402
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman  # noqa: E402
-from minseg_tilt.core.recordings import find_recordings, load_recording  # noqa: E402
+from minseg_tilt.core.kalman import warm_up  # noqa: E402
 from minseg_tilt.core.recordings import Recording, score, wrapped_error  # noqa: E402
 from minseg_tilt.core.scaling import STANDARD_GRAVITY  # noqa: E402
 from minseg_tilt.core.simulation import lab_session, SensorModel  # noqa: E402
 from minseg_tilt.core.simulation import simulate, still_session  # noqa: E402
 import numpy as np  # noqa: E402
 from peers import PEERS  # noqa: E402
+import speed  # noqa: E402
 import yaml  # noqa: E402
 
 CONFIG = HERE.parent / 'config' / 'minseg_tilt.yaml'
 SIM_PREFIX = 'sim/'
+FIXED_STEP_PEERS = ('vqf', 'ahrs_complementary')   # one sample time for the whole recording
+UNIFORM = '@uniform'
 
 
 def shipped_config() -> dict:
@@ -118,7 +129,8 @@ def optimal_bound_deg(model: SensorModel, rate_hz: float) -> float:
 def run(recordings: list[Recording], config: dict) -> tuple[dict, dict, dict]:
     """Return scores[rec][est], seconds[est], samples[est] and keep estimates for plots."""
     scores, seconds, samples, estimates = {}, {}, {}, {}
-    for rec in recordings:
+    warm_up()   # numba's compilation (or its cache load) is no part of the throughput
+    for number, rec in enumerate(recordings, 1):
         foreign = not rec.name.startswith(SIM_PREFIX)
         table = {**estimators(config, foreign), **PEERS}
         scores[rec.name], estimates[rec.name] = {}, {}
@@ -130,24 +142,79 @@ def run(recordings: list[Recording], config: dict) -> tuple[dict, dict, dict]:
             samples[name] = samples.get(name, 0) + len(rec)
             scores[rec.name][name] = score(rec, angle)
             estimates[rec.name][name] = angle
-        print(f'  {rec.name}: done', file=sys.stderr, flush=True)
+        uniform = resampled(rec)
+        for name in FIXED_STEP_PEERS:
+            scores[rec.name][name + UNIFORM] = score(
+                uniform, PEERS[name](uniform.t, uniform.gyro, uniform.accel))
+        print(f'  [{number}/{len(recordings)}] {rec.name}: done', file=sys.stderr, flush=True)
     throughput = {name: samples[name] / seconds[name] for name in seconds}
     return scores, throughput, estimates
 
 
+def short_name(name: str, names: list[str]) -> str:
+    """Return the fewest leading words of the recording's file stem that tell it apart."""
+    words = name.rsplit('/', 1)[-1].split('_')
+    stems = [other.rsplit('/', 1)[-1] for other in names if other != name]
+    for count in range(1, len(words) + 1):
+        prefix = '_'.join(words[:count])
+        if not any(stem == prefix or stem.startswith(prefix + '_') for stem in stems):
+            return prefix
+    return name
+
+
+def summary_rows(scores: dict, names: list[str], real: list[str]) -> dict:
+    """Return per estimator its median, best count and worst recording over the real ones."""
+    best = dict.fromkeys(names, 0)
+    for rec in real:
+        row = {n: scores[rec][n] for n in names if not n.endswith(UNIFORM)}
+        best[min(row, key=row.get)] += 1
+    rows = {}
+    for n in names:
+        values = {rec: scores[rec][n] for rec in real}
+        worst = max(values, key=values.get)
+        rows[n] = {'median': float(np.median(list(values.values()))), 'best': best[n],
+                   'worst': values[worst], 'worst_recording': worst}
+    return rows
+
+
 def markdown_table(scores: dict, throughput: dict, real: list[str]) -> str:
     """Return the results as a markdown table (RMS deg; median over the real recordings)."""
-    names = list(throughput)
+    names = list(next(iter(scores.values())))
     lines = ['| recording | ' + ' | '.join(names) + ' |',
              '| --- |' + ' ---: |' * len(names)]
     for rec, row in scores.items():
         lines.append(f'| {rec} | ' + ' | '.join(f'{row[n]:.3f}' for n in names) + ' |')
-    medians = {n: float(np.median([scores[r][n] for r in real])) for n in names}
-    lines.append('| **median (real)** | ' + ' | '.join(f'**{medians[n]:.3f}**' for n in names)
-                 + ' |')
-    lines.append('| samples/s (batch) | ' + ' | '.join(_rate(throughput[n]) for n in names)
-                 + ' |')
+    summary = summary_rows(scores, names, real)
+    lines.append(f'| **median ({len(real)} real)** | '
+                 + ' | '.join(f'**{summary[n]["median"]:.3f}**' for n in names) + ' |')
+    lines.append('| best on (recordings) | ' + ' | '.join(
+        '–' if n.endswith(UNIFORM) else str(summary[n]['best']) for n in names) + ' |')
+    lines.append('| worst recording | ' + ' | '.join(
+        f'{summary[n]["worst"]:.3f} ({short_name(summary[n]["worst_recording"], real)})'
+        for n in names) + ' |')
+    lines.append('| samples/s (batch) | ' + ' | '.join(
+        _rate(throughput[n]) if n in throughput else '–' for n in names) + ' |')
     return '\n'.join(lines) + '\n'
+
+
+def fixed_step_report(real: list[Recording], scores: dict) -> str:
+    """Return what the fixed-step peers were given on each non-uniform recording, and its cost."""
+    lines = []
+    for rec in real:
+        if is_uniform(rec.t):
+            continue
+        dt = np.diff(rec.t)
+        period = nominal_period(rec.t)
+        costs = ', '.join(f'{n} {scores[rec.name][n]:.3f}° on the stamps, '
+                          f'{scores[rec.name][n + UNIFORM]:.3f}° resampled'
+                          for n in FIXED_STEP_PEERS)
+        lines.append(f'- {rec.name}: steps {dt.min() * 1e3:.1f}–{dt.max() * 1e3:.1f} ms, '
+                     f'{int(np.sum(dt > 1.5 * period))} longer than 1.5× the median; given '
+                     f'Ts = {period * 1e3:.3f} ms: {costs}')
+    if not lines:
+        return 'Every recording has uniform steps: the fixed-step peers lose nothing.\n'
+    return ('Fixed-step peers (one Ts = the median spacing) on the recordings whose steps '
+            'vary:\n' + '\n'.join(lines) + '\n')
 
 
 def _rate(value: float) -> str:
@@ -185,10 +252,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--out', type=Path, default=HERE.parent / 'out' / 'bench')
     parser.add_argument('--sim-rate', type=float, default=100.0, help='Hz')
     args = parser.parse_args(argv)
+    if not (math.isfinite(args.sim_rate) and args.sim_rate > 0.0):
+        print(f'accuracy: --sim-rate must be a positive rate in Hz, got {args.sim_rate}',
+              file=sys.stderr)
+        return 2
+    try:
+        real = load_all(args.data)
+    except DataError as error:
+        print(f'accuracy: {error}', file=sys.stderr)
+        return 1
     config = shipped_config()
-    real = [load_recording(path) for path in find_recordings(args.data)]
     sims = sim_recordings(args.sim_rate)
-    scores, throughput, estimates = run(real + sims, config)
+    try:
+        scores, throughput, estimates = run(real + sims, config)
+        costs = speed.measure(real)
+    except KeyboardInterrupt:
+        print('accuracy: interrupted', file=sys.stderr)
+        return 130
     real_names = [rec.name for rec in real]
     table = markdown_table(scores, throughput, real_names)
     bound = optimal_bound_deg(SensorModel(), args.sim_rate)
@@ -200,19 +280,23 @@ def main(argv: list[str] | None = None) -> int:
         f'noise-only session: {scores[still]["kalman"]:.4f} deg '
         f'({scores[still]["kalman"] / bound:.2f}x); on the lab session: '
         f'{scores[lab]["kalman"]:.4f} deg.\n')
+    fixed = fixed_step_report(real, scores)
+    cost_table = speed.markdown(costs)
     print(table)
+    print(fixed)
     print(summary)
-    peers = list(PEERS)
+    print(cost_table)
+    peers = [n for n in scores[real_names[0]] if n.split('@')[0] in PEERS]
     worst_margin = {rec: scores[rec]['kalman'] - min(scores[rec][p] for p in peers)
                     for rec in real_names}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / 'accuracy.md').write_text(table + '\n' + summary)
+    (args.out / 'accuracy.md').write_text('\n'.join((table, fixed, summary, cost_table)))
+    names = list(scores[real_names[0]])
     (args.out / 'accuracy.json').write_text(json.dumps({
         'rms_deg': scores, 'samples_per_s': throughput,
-        'median_real_deg': {n: float(np.median([scores[r][n] for r in real_names]))
-                            for n in throughput},
+        'summary_real': summary_rows(scores, names, real_names),
         'optimal_bound_deg': bound, 'sim_rate_hz': args.sim_rate,
-        'kalman_minus_best_peer_deg': worst_margin}, indent=2))
+        'kalman_minus_best_peer_deg': worst_margin, 'cost': costs}, indent=2))
     worst = max(real_names, key=lambda name: scores[name]['kalman'])
     rec = next(r for r in real if r.name == worst)
     plot_worst(rec, estimates[worst], args.out / 'accuracy_worst.png')
