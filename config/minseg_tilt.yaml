@@ -20,7 +20,8 @@ complementary_estimator:
 
 kalman_estimator:
   ros__parameters:
-    # Datasheet values and physics; bench/README-accuracy.md says how each was chosen.
+    # Datasheet values, published defaults and physics; docs/accuracy.md says how each was
+    # chosen (bench/crossval.py scores the ones chosen from data).
     gyro_noise_density: 8.726646259971648e-05   # rad/s/sqrt(Hz) = 0.005 deg/s/sqrt(Hz)
     gyro_bias_walk: 1.0e-05                     # rad/s/sqrt(s)
     accel_noise_density: 0.00392266             # m/s^2/sqrt(Hz) = 400 ug/sqrt(Hz)
@@ -31,6 +32,8 @@ kalman_estimator:
     rest_filter_time: 0.5                       # s
     accel_disturbance_time: 0.0                 # s; > 0 weights the accelerometer down
     disturbance_window: 1.0                     # s
+    gyro_scale_error: 0.03                      # MPU-6050 sensitivity tolerance 3 %
+    gyro_bias_sigma: 0.3490658503988659         # rad/s = 20 deg/s, MPU-6050 ZRO tolerance
     gyro_full_scale: 4.363323129985824          # rad/s = 250 deg/s (driver gyro_full_scale_dps)
     gravity: 9.80665                            # m/s^2
 

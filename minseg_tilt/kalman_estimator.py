@@ -49,6 +49,13 @@ KALMAN_SPECS = (
          KALMAN_RANGES['accel_disturbance_time']),
     Spec('disturbance_window', _DEFAULTS.disturbance_window, 'Averaging time of '
          '(|a| - g)^2, the disturbance power', 's', KALMAN_RANGES['disturbance_window']),
+    Spec('gyro_scale_error', _DEFAULTS.gyro_scale_error, 'Gyro scale-factor error as a '
+         'fraction of the rate (MPU-6050 datasheet: 3 %): while it exceeds what is not known '
+         'of the bias, motion does not teach the bias; 0 = always learn from motion', '1',
+         KALMAN_RANGES['gyro_scale_error']),
+    Spec('gyro_bias_sigma', _DEFAULTS.gyro_bias_sigma, 'Uncertainty of the gyro bias before '
+         'any rest (MPU-6050 datasheet zero-rate tolerance: 20 deg/s); a rest measures it',
+         'rad/s', KALMAN_RANGES['gyro_bias_sigma']),
     Spec('gyro_full_scale', _DEFAULTS.gyro_full_scale, 'Gyro full scale: a reading at it is '
          'clipped and not trusted (Task 7); 0 disables the check', 'rad/s',
          KALMAN_RANGES['gyro_full_scale']),

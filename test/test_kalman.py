@@ -66,6 +66,44 @@ def test_a_slow_steady_turn_is_not_taken_for_a_bias():
     assert abs(bias[-1, 2]) < math.radians(0.1)
 
 
+def swinging_with_scale_error(rest_s, swing_s, rate=200.0, bias=0.01, scale=1.03):
+    """Return t, gyro, accel: rest_s of rest, then swinging about x at up to 3 rad/s.
+
+    The gyro reads scale·ω + bias: a scale-factor error of 3 % that reads like a bias
+    whenever the sensor turns.
+    """
+    t = np.arange(int((rest_s + swing_s) * rate)) / rate
+    moving = t >= rest_s
+    omega = np.where(moving, 3.0 * np.sin(2.0 * (t - rest_s)), 0.0)
+    angle = np.cumsum(omega) / rate
+    gyro = np.zeros((len(t), 3))
+    gyro[:, 0] = scale * omega + bias
+    accel = np.column_stack([np.zeros(len(t)), G * np.sin(angle), G * np.cos(angle)])
+    return t, gyro, accel, angle
+
+
+def test_after_a_rest_fast_turns_with_a_scale_error_do_not_unlearn_the_bias():
+    t, gyro, accel, _ = swinging_with_scale_error(rest_s=5.0, swing_s=40.0)
+    _, bias = TiltKalman.batch_states(t, gyro, accel)
+    _, always = TiltKalman.batch_states(t, gyro, accel, KalmanParams(gyro_scale_error=0.0))
+    swinging = t > 5.0
+    error = np.max(np.abs(bias[swinging, 0] - 0.01))
+    assert error < math.radians(0.05)
+    assert np.max(np.abs(always[swinging, 0] - 0.01)) > 4 * error
+
+
+def test_without_a_rest_the_bias_is_still_learned_from_motion():
+    t, gyro, accel, angle = swinging_with_scale_error(rest_s=0.0, swing_s=120.0, scale=1.0,
+                                                      bias=0.02)
+    estimate, bias = TiltKalman.batch_states(t, gyro, accel)
+    assert abs(bias[-1, 0] - 0.02) < math.radians(0.1)
+    late = t > 100.0
+    # what is left is the pre-filter's lag T_f·b_x (it turns with the rest bias, here 0)
+    lag = KalmanParams().accel_lowpass_time * 0.02
+    error = np.angle(np.exp(1j * (estimate[late] - angle[late])))
+    assert np.max(np.abs(error)) < 1.1 * lag
+
+
 def test_batch_equals_per_sample_through_rest_motion_and_a_gap():
     t, gyro, accel = still(n=3000)
     moving = (t > 6.0) & (t < 9.0)

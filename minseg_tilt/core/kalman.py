@@ -64,6 +64,16 @@ After a seed, until these take over, the growing-memory gains of an unknown cons
 and bias are used (what a Kalman filter with an unbounded initial covariance does).
 A sample with a gyro axis at its full scale (Task 7) carries an unknown rate: its angle
 noise grows by the full scale squared over the step and the bias is not corrected on it.
+
+Bias observability from motion: a gyro's scale-factor and cross-axis error σ_s (fraction
+of the rate; MPU-6050 datasheet ±3 %) makes the rate error σ_s·|ω| while the sensor turns,
+which the accelerometer correction cannot tell from a bias. The motion gain g₂ is weighted
+by P_b / (P_b + σ_s²·|ω − b_r|²), where P_b (rad²/s²) is what is not known of the bias:
+σ_b0² before any rest (datasheet zero-rate tolerance, 20 °/s), shrunk by every rest sample
+(a measurement of the bias with the gyro's per-sample noise N_g²/dt) and grown by the bias
+random walk K_b²·dt. A sensor that rested knows its bias and does not unlearn it while it
+turns fast (BROAD 28, 32: the learned bias drifted by 0.5–1 °/s there); one that never
+rests (the Song trials) keeps learning it from motion.
 """
 
 from collections.abc import Sequence
@@ -82,6 +92,10 @@ import numpy as np
 MPU6050_GYRO_NOISE_DENSITY = math.radians(0.005)              # rad/s/√Hz
 MPU6050_ACCEL_NOISE_DENSITY = 400e-6 * STANDARD_GRAVITY      # m/s²/√Hz
 MPU6050_GYRO_FULL_SCALE = math.radians(250.0)                # rad/s, the lab's ±250 °/s
+# datasheet: sensitivity scale factor tolerance ±3 % (cross-axis sensitivity ±2 %)
+MPU6050_GYRO_SCALE_ERROR = 0.03
+# datasheet: initial zero-rate output tolerance ±20 °/s (the bias before any calibration)
+MPU6050_GYRO_BIAS_TOLERANCE = math.radians(20.0)
 
 # Valid range of each parameter (inclusive), shared by the core and the ROS descriptors.
 KALMAN_RANGES = {
@@ -95,6 +109,8 @@ KALMAN_RANGES = {
     'rest_filter_time': (1e-3, 100.0),         # s
     'accel_disturbance_time': (0.0, 100.0),    # s
     'disturbance_window': (0.0, 100.0),        # s
+    'gyro_scale_error': (0.0, 1.0),            # fraction; 0 = bias always observable
+    'gyro_bias_sigma': (0.0, 35.0),            # rad/s
     'gyro_full_scale': (0.0, 100.0),           # rad/s; 0 = no saturation check
     'gravity': (1.0, 100.0),                   # m/s²
     'gyro_bias': (-35.0, 35.0),                # rad/s, initial x bias
@@ -119,6 +135,8 @@ class KalmanParams:
     rest_filter_time: float = 0.5                              # s, T_l
     accel_disturbance_time: float = 0.0                        # s, T_d; 0 = no gating
     disturbance_window: float = 1.0                            # s, T_w
+    gyro_scale_error: float = MPU6050_GYRO_SCALE_ERROR         # σ_s, fraction of the rate
+    gyro_bias_sigma: float = MPU6050_GYRO_BIAS_TOLERANCE       # rad/s, σ_b0
     gyro_full_scale: float = MPU6050_GYRO_FULL_SCALE           # rad/s; 0 = never saturated
     gravity: float = STANDARD_GRAVITY                          # m/s², g
     gyro_bias: float = 0.0        # rad/s, the x bias the filter starts from (lab Prep. 8)
@@ -152,6 +170,7 @@ def coefficients(p: KalmanParams) -> np.ndarray:
     c[kernel.GRAVITY] = p.gravity
     c[kernel.ACCEL_BIAS_Y] = p.accel_bias_y
     c[kernel.ACCEL_BIAS_Z] = p.accel_bias_z
+    c[kernel.SCALE_ERROR] = p.gyro_scale_error
     return c
 
 
@@ -159,6 +178,7 @@ def initial_state(p: KalmanParams) -> np.ndarray:
     """Return the state before the first sample: b = b_r = (gyro_bias, 0, 0), all else 0."""
     x = np.zeros(kernel.STATE_SIZE)
     x[kernel.B] = x[kernel.REST_BIAS] = p.gyro_bias
+    x[kernel.BIAS_VAR] = p.gyro_bias_sigma ** 2
     return x
 
 

@@ -39,7 +39,8 @@ K_LOWPASS = 30      # 1 − exp(−dt/T_f)
 STEADY_ANGLE = 31   # steady-state g₁, undisturbed and unsaturated
 STEADY_BIAS = 32    # steady-state g₂
 STEADY_REF = 33     # steady-state k_ref
-STATE_SIZE = 34
+BIAS_VAR = 34       # P_b, rad²/s²: the variance of the bias as measured at rest, aged
+STATE_SIZE = 35
 
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
@@ -57,7 +58,8 @@ FULL_SCALE = 11       # rad/s, the gyro full scale
 GRAVITY = 12          # g, m/s²
 ACCEL_BIAS_Y = 13     # m/s²
 ACCEL_BIAS_Z = 14     # m/s²
-COEFFICIENT_SIZE = 15
+SCALE_ERROR = 15      # σ_s: the gyro's scale-factor and cross-axis error (fraction)
+COEFFICIENT_SIZE = 16
 
 
 @njit
@@ -158,9 +160,14 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     if not still:
         x[LAST_MOTION] = clock
     rest_gain = 0.0
+    bias_var = x[BIAS_VAR] + c[BIAS_WALK] * c[BIAS_WALK] * dt
     if still and clock - x[LAST_MOTION] >= c[REST_TIME]:
         x[REST_COUNT] += 1.0
         rest_gain = max(x[REST_FLOOR], 1.0 / x[REST_COUNT])
+        # a rest sample measures the bias with the gyro's per-sample noise N_g²/dt
+        noise = c[GYRO_NOISE] * c[GYRO_NOISE] / dt
+        bias_var = bias_var * noise / (bias_var + noise)
+    x[BIAS_VAR] = bias_var
     rbx = (1.0 - rest_gain) * x[REST_BIAS] + rest_gain * lgx
     rby = (1.0 - rest_gain) * x[REST_BIAS + 1] + rest_gain * lgy
     rbz = (1.0 - rest_gain) * x[REST_BIAS + 2] + rest_gain * lgz
@@ -216,6 +223,13 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     # propagation u⁻ = A_r·u + dt·((b − b_r) × ū), correction with e = f − u⁻
     g1 = angle_gain if ok else 1.0
     g2 = bias_gain if ok else 0.0
+    # bias observability from motion: the gyro's scale error at the rate turned, σ_s·|ω|,
+    # reads like a bias; the accelerometer tells the bias only where that error is small
+    # against what is not known of the bias (P_b): weight P_b / (P_b + σ_s²·|ω − b_r|²)
+    scale = c[SCALE_ERROR] * c[SCALE_ERROR] * ((gx - rbx) ** 2 + (gy - rby) ** 2
+                                               + (gz - rbz) ** 2)
+    if scale > 0.0:
+        g2 *= bias_var / (bias_var + scale)
     ux, uy, uz = x[U], x[U + 1], x[U + 2]
     bx, by, bz = x[B], x[B + 1], x[B + 2]
     dot = k * (px * ux + py * uy + pz * uz)
