@@ -59,6 +59,9 @@ KALMAN_SPECS = (
     Spec('gyro_full_scale', _DEFAULTS.gyro_full_scale, 'Gyro full scale: a reading at it is '
          'clipped and not trusted (Task 7); 0 disables the check', 'rad/s',
          KALMAN_RANGES['gyro_full_scale']),
+    Spec('gyro_clip_detection', _DEFAULTS.gyro_clip_detection, 'With gyro_full_scale 0: '
+         'take three identical readings in a row at the largest rate seen (above 125 deg/s) '
+         'as the clipping level'),
     Spec('gravity', _DEFAULTS.gravity, 'Local gravity', 'm/s^2', KALMAN_RANGES['gravity']),
 )
 

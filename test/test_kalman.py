@@ -165,19 +165,52 @@ def test_prefilter_rejects_a_vibration_without_lagging_the_rotation():
     assert with_prefilter < math.radians(0.1)
 
 
-def test_saturated_rate_is_not_trusted():
-    n, rate = 400, 100.0
+def clipped_turn(full_scale=math.radians(250.0), n=600, rate=100.0):
+    """Return t, gyro, accel, angle: a 350 °/s turn of 0.3 s that the gyro clips."""
     t = np.arange(n) / rate
     true_rate = np.where((t > 1.0) & (t < 1.3), math.radians(350.0), 0.0)
     angle = np.cumsum(true_rate) / rate
-    clipped = np.clip(true_rate, -math.radians(250.0), math.radians(250.0))
+    clipped = np.clip(true_rate, -full_scale, full_scale)
     gyro = np.column_stack([clipped, np.zeros(n), np.zeros(n)])
     accel = np.column_stack([np.zeros(n), G * np.sin(angle), G * np.cos(angle)])
-    on = TiltKalman.batch(t, gyro, accel, KalmanParams())
-    off = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0))
-    error_on = np.angle(np.exp(1j * (on[-1] - angle[-1])))
-    error_off = np.angle(np.exp(1j * (off[-1] - angle[-1])))
-    assert abs(error_on) < 0.5 * abs(error_off)
+    return t, gyro, accel, angle
+
+
+def rms_after(t, estimate, angle, start, stop):
+    error = np.angle(np.exp(1j * (estimate - angle)))[(t > start) & (t < stop)]
+    return math.sqrt(np.mean(error ** 2))
+
+
+def test_after_a_clipped_turn_the_accelerometer_is_trusted_until_the_angle_is_back():
+    t, gyro, accel, angle = clipped_turn()
+    known = TiltKalman.batch(t, gyro, accel, KalmanParams())
+    ignored = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0,
+                                                            gyro_clip_detection=False))
+    assert rms_after(t, known, angle, 1.3, 3.0) < 0.2 * rms_after(t, ignored, angle, 1.3, 3.0)
+
+
+def test_an_unknown_full_scale_is_found_from_the_clipped_readings():
+    t, gyro, accel, angle = clipped_turn(full_scale=math.radians(300.0))
+    found = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0))
+    known = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=math.radians(300.0)))
+    ignored = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0,
+                                                            gyro_clip_detection=False))
+    assert rms_after(t, found, angle, 1.3, 3.0) < 0.2 * rms_after(t, ignored, angle, 1.3, 3.0)
+    assert rms_after(t, found, angle, 1.3, 3.0) < 1.5 * rms_after(t, known, angle, 1.3, 3.0)
+
+
+def test_two_equal_peak_readings_or_a_slow_plateau_are_not_clipping():
+    t, gyro, accel, _ = clipped_turn()
+    plain = KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=False)
+    detecting = KalmanParams(gyro_full_scale=0.0)
+    twice = gyro.copy()
+    twice[100:131, 0] = np.linspace(0.0, 5.0, 31)
+    twice[131, 0] = 5.0                           # the peak read twice only
+    slow = gyro.copy()
+    slow[100:131, 0] = math.radians(100.0)        # a steady 100 °/s: below any full scale
+    for case in (twice, slow):
+        np.testing.assert_array_equal(TiltKalman.batch(t, case, accel, detecting),
+                                      TiltKalman.batch(t, case, accel, plain))
 
 
 def test_parameters_out_of_range_are_refused():

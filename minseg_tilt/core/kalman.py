@@ -62,8 +62,16 @@ sample from the physical noise figures (continuous-time power spectral densities
 k₁ = √(q_g/r + 2√(q_b/r)), k₂ = √(q_b/r) (1/s and 1/s²), g₁ = 1 − exp(−k₁·dt), g₂ = k₂·dt.
 After a seed, until these take over, the growing-memory gains of an unknown constant angle
 and bias are used (what a Kalman filter with an unbounded initial covariance does).
-A sample with a gyro axis at its full scale (Task 7) carries an unknown rate: its angle
-noise grows by the full scale squared over the step and the bias is not corrected on it.
+A sample with a gyro axis at its full scale (Task 7) carries an unknown rate, at least
+the full scale: it is integrated as read (the best lower bound; restarting from the raw
+accelerometer, as this filter did before, costs far more in the shaking that clips a gyro),
+the bias is not corrected on it, and the angle it missed, about (full scale·dt)² per
+clipped sample, is added to P_c (rad²), an uncertainty that the accelerometer, weighted by
+its noise and the disturbance power s, then works off: the pre-filter and the correction
+take at least the gain P_c/(P_c + (N_a²/dt + s)/g²) until P_c is spent. With
+gyro_full_scale = 0 (a gyro whose range is not known) the clipping level is found from the
+data: three identical readings in a row at the largest |ω| an axis has read, above 125 °/s
+(the smallest full scale MEMS gyros have), fix that axis's level.
 
 Bias observability from motion: a gyro's scale-factor and cross-axis error σ_s (fraction
 of the rate; MPU-6050 datasheet ±3 %) makes the rate error σ_s·|ω| while the sensor turns,
@@ -138,6 +146,7 @@ class KalmanParams:
     gyro_scale_error: float = MPU6050_GYRO_SCALE_ERROR         # σ_s, fraction of the rate
     gyro_bias_sigma: float = MPU6050_GYRO_BIAS_TOLERANCE       # rad/s, σ_b0
     gyro_full_scale: float = MPU6050_GYRO_FULL_SCALE           # rad/s; 0 = never saturated
+    gyro_clip_detection: bool = True   # with gyro_full_scale 0: find the clipping level
     gravity: float = STANDARD_GRAVITY                          # m/s², g
     gyro_bias: float = 0.0        # rad/s, the x bias the filter starts from (lab Prep. 8)
     accel_bias_y: float = 0.0     # m/s², subtracted from a_y (lab Task 11)
@@ -171,6 +180,7 @@ def coefficients(p: KalmanParams) -> np.ndarray:
     c[kernel.ACCEL_BIAS_Y] = p.accel_bias_y
     c[kernel.ACCEL_BIAS_Z] = p.accel_bias_z
     c[kernel.SCALE_ERROR] = p.gyro_scale_error
+    c[kernel.CLIP_DETECTION] = float(p.gyro_clip_detection)
     return c
 
 

@@ -40,7 +40,17 @@ STEADY_ANGLE = 31   # steady-state g₁, undisturbed and unsaturated
 STEADY_BIAS = 32    # steady-state g₂
 STEADY_REF = 33     # steady-state k_ref
 BIAS_VAR = 34       # P_b, rad²/s²: the variance of the bias as measured at rest, aged
-STATE_SIZE = 35
+CLIP_VAR = 35       # P_c, rad²: the angle not known since the gyro clipped
+PEAK = 36           # (3) rad/s, the largest |ω| seen on each axis
+PEAK_RUN = 39       # (3) how many samples in a row read exactly that largest |ω|
+CLIP_LEVEL = 42     # (3) rad/s, the clipping level found on each axis (0 = none yet)
+STATE_SIZE = 45
+
+# A gyro clips at its full scale: it then reads the same extreme value sample after sample.
+# Three identical readings in a row at the largest |ω| seen on an axis, above the smallest
+# full scale MEMS gyros have (±125 °/s), are taken as that axis's clipping level.
+CLIP_RUN = 3
+MIN_FULL_SCALE = 2.18   # rad/s = 125 °/s
 
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
@@ -59,7 +69,8 @@ GRAVITY = 12          # g, m/s²
 ACCEL_BIAS_Y = 13     # m/s²
 ACCEL_BIAS_Z = 14     # m/s²
 SCALE_ERROR = 15      # σ_s: the gyro's scale-factor and cross-axis error (fraction)
-COEFFICIENT_SIZE = 16
+CLIP_DETECTION = 16   # 1 = find the clipping level from the data when SATURATION is 0
+COEFFICIENT_SIZE = 17
 
 
 @njit
@@ -174,11 +185,18 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     x[REST_BIAS], x[REST_BIAS + 1], x[REST_BIAS + 2] = rbx, rby, rbz
 
     saturation = c[SATURATION]
-    saturated = saturation > 0.0 and (
-        abs(gx) >= saturation or abs(gy) >= saturation or abs(gz) >= saturation)
-    if ok and not saturated and c[DISTURBANCE_TIME] == 0.0:   # the steady gains are cached
+    if saturation > 0.0:
+        saturated = abs(gx) >= saturation or abs(gy) >= saturation or abs(gz) >= saturation
+        level = saturation
+    elif c[CLIP_DETECTION] > 0.0:
+        saturated = _clipped(x, 0, abs(gx)) | _clipped(x, 1, abs(gy)) | _clipped(x, 2, abs(gz))
+        level = max(x[CLIP_LEVEL], x[CLIP_LEVEL + 1], x[CLIP_LEVEL + 2])
+    else:
+        saturated = False
+        level = 0.0
+    if ok and c[DISTURBANCE_TIME] == 0.0:   # the steady gains are cached
         angle_gain, bias_gain, reference_gain = memory_gains(
-            x[STEADY_ANGLE], x[STEADY_BIAS], x[STEADY_REF], 1.0, count, dt, False)
+            x[STEADY_ANGLE], x[STEADY_BIAS], x[STEADY_REF], 1.0, count, dt, saturated)
     else:
         angle_gain, bias_gain, reference_gain = gains(dt, power, saturated, count, c)
 
@@ -197,11 +215,25 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     else:
         px = py = pz = s = k = kappa = 0.0   # a seed: A = 0, nothing is propagated
 
-    # the pre-filter f = (1 − k_f)·A_r·f + k_f·a/g; a clipped rate restarts it from a/g
+    # a clipped rate (Task 7) is a lower bound: it is integrated as read, and the angle it
+    # missed, of the order of the full scale times the step, is not known until the
+    # accelerometer tells it (P_c, with the accelerometer's noise and the disturbance power)
+    clip_var = x[CLIP_VAR]
+    if saturated:
+        clip_var += (level * dt) ** 2
+    clip_gain = 0.0
+    if clip_var > 0.0:
+        accel_var = (c[ACCEL_NOISE] * c[ACCEL_NOISE] / max(dt, 1e-9) + power) / (g * g)
+        clip_gain = clip_var / (clip_var + accel_var)
+        clip_var *= 1.0 - clip_gain
+        if clip_var < 1e-12:
+            clip_var = 0.0
+    x[CLIP_VAR] = clip_var
+    # the pre-filter f = (1 − k_f)·A_r·f + k_f·a/g
     if c[LOWPASS_TIME] <= 0.0:
         fx, fy, fz = mx, my, mz
     else:
-        k_f = x[K_LOWPASS] if ok and not saturated else 1.0
+        k_f = max(x[K_LOWPASS], clip_gain) if ok else 1.0
         wx, wy, wz = x[F], x[F + 1], x[F + 2]
         dot = k * (px * wx + py * wy + pz * wz)
         fx = (1.0 - k_f) * (kappa * wx + s * (py * wz - pz * wy) + dot * px) + k_f * mx
@@ -221,7 +253,7 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     rx, ry, rz = vx / norm, vy / norm, vz / norm
 
     # propagation u⁻ = A_r·u + dt·((b − b_r) × ū), correction with e = f − u⁻
-    g1 = angle_gain if ok else 1.0
+    g1 = max(angle_gain, clip_gain) if ok else 1.0
     g2 = bias_gain if ok else 0.0
     # bias observability from motion: the gyro's scale error at the rate turned, σ_s·|ω|,
     # reads like a bias; the accelerometer tells the bias only where that error is small
@@ -249,6 +281,26 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     x[U], x[U + 1], x[U + 2] = ux, uy, uz
     x[B], x[B + 1], x[B + 2] = bx, by, bz
     return math.atan2(uy, uz)
+
+
+@njit
+def _clipped(x, axis: int, value: float) -> bool:
+    """Return True when |ω| = value (rad/s) on the axis is at its clipping level, found here."""
+    level = x[CLIP_LEVEL + axis]
+    if level > 0.0:
+        return value >= level
+    peak = x[PEAK + axis]
+    if value > peak:
+        x[PEAK + axis] = value
+        x[PEAK_RUN + axis] = 1.0
+    elif value == peak:
+        x[PEAK_RUN + axis] += 1.0
+        if x[PEAK_RUN + axis] >= CLIP_RUN and peak >= MIN_FULL_SCALE:
+            x[CLIP_LEVEL + axis] = peak
+            return True
+    else:
+        x[PEAK_RUN + axis] = 0.0
+    return False
 
 
 @njit
