@@ -10,11 +10,17 @@ rules out of sample, over every recording under --data:
 * leave-one-kind-out: the same with the recordings of one kind left out at a time
   (rotation, translation (BROAD's combined trial too), disturbed, Song).
 
+A rule marked still-bound only considers candidates that keep the simulated still session
+(bench/accuracy.py) within 10 % of the optimal bound, the issue's third target; that check
+uses no recording.
+
 Each recording thus gets one held-out score per rule and scheme; the table shows their
 median, on how many recordings the rule is the best against the peers, the worst
 recording, and on how many it is worse than the best peer by more than 0.1° or 15 %
-(the issue's target). The rule ``fixed`` is the shipped defaults with nothing fitted; the
-value each rule picks on all recordings is printed too, but its in-sample score is not.
+(the issue's target). The row ``shipped`` is the defaults as shipped: where a default was
+itself picked by a rule on these recordings, that row is in sample, and the rule's rows
+are its honest score. The value each rule picks on all recordings is printed too (that is
+what a default chosen by the rule becomes), but its in-sample score is not.
 The peers (bench/peers.py) are scored on the same recordings for the comparison.
 
 Usage: ``.venv/bin/python bench/crossval.py [--data DIR] [--out DIR]``.
@@ -31,6 +37,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
+import accuracy  # noqa: E402
 from datasets import DataError, load_all  # noqa: E402
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman, warm_up  # noqa: E402
 from minseg_tilt.core.recordings import Recording, score  # noqa: E402
@@ -39,12 +46,22 @@ from peers import PEERS  # noqa: E402
 
 # On a foreign IMU the MinSeg's ±250 °/s clipping level means nothing (as in accuracy.py).
 BASE = KalmanParams(gyro_full_scale=0.0)
+WALKS = (1e-6, 3e-6, 1e-5, 2e-5, 3e-5, 1e-4)
+JOINT = {'accel_lowpass_time': (0.6, 1.2, 2.0), 'gyro_bias_walk': WALKS,
+         'bias_follow_time': (0.0, 20.0, 60.0)}
+# rule name -> (candidate grid, whether a candidate must keep the simulated still session
+# within STILL_LIMIT of the optimal bound: the issue's third target, checked before any
+# recording is looked at)
 RULES = {
-    'fixed': {},
-    'lowpass': {'accel_lowpass_time': (0.3, 0.6, 1.2, 2.0, 3.0, 4.5)},
-    'lowpass+walk': {'accel_lowpass_time': (0.6, 1.2, 2.0, 3.0),
-                     'gyro_bias_walk': (1e-6, 3e-6, 1e-5, 3e-5, 1e-4)},
+    'shipped': ({}, False),
+    'lowpass': ({'accel_lowpass_time': (0.3, 0.6, 1.2, 2.0, 3.0, 4.5)}, False),
+    'lowpass+walk': ({'accel_lowpass_time': (0.6, 1.2, 2.0, 3.0), 'gyro_bias_walk': WALKS},
+                     False),
+    'joint': (JOINT, False),
+    'joint, still-bound': (JOINT, True),
 }
+STILL_LIMIT = 1.10
+SIM_RATE = 100.0   # Hz, as bench/accuracy.py's default
 MARGIN_DEG, MARGIN_FRACTION = 0.1, 0.15
 
 
@@ -76,17 +93,30 @@ def score_matrix(recordings: list[Recording], options: list[dict]) -> np.ndarray
     return out
 
 
-def held_out(matrix: np.ndarray, folds: list[np.ndarray]) -> tuple[np.ndarray, list[int]]:
+def still_ratios(options: list[dict]) -> np.ndarray:
+    """Return the still simulated session's RMS over the optimal bound for each option."""
+    config = accuracy.shipped_config()['kalman_estimator']
+    shipped = KalmanParams(**accuracy._fields(KalmanParams, config))
+    still = accuracy.sim_recordings(SIM_RATE)[1]
+    bound = accuracy.optimal_bound_deg(accuracy.SensorModel(), SIM_RATE)
+    return np.array([score(still, TiltKalman.batch(
+        still.t, still.gyro, still.accel, dataclasses.replace(shipped, **option))) / bound
+        for option in options])
+
+
+def held_out(matrix: np.ndarray, folds: list[np.ndarray],
+             allowed: np.ndarray) -> tuple[np.ndarray, list[int]]:
     """
     Return each recording's held-out score and the option picked for each fold.
 
-    ``folds`` are boolean masks of the recordings left out; the rule picks the option with
-    the lowest median over the others.
+    ``folds`` are boolean masks of the recordings left out; the rule picks, among the
+    allowed options, the one with the lowest median over the others.
     """
     scores = np.full(matrix.shape[1], np.nan)
     picks = []
     for out in folds:
-        pick = int(np.argmin(np.median(matrix[:, ~out], axis=1)))
+        medians = np.where(allowed, np.median(matrix[:, ~out], axis=1), np.inf)
+        pick = int(np.argmin(medians))
         scores[out] = matrix[pick, out]
         picks.append(pick)
     return scores, picks
@@ -143,19 +173,30 @@ def _run(args, recordings: list[Recording], names: list[str], kinds: list[str]) 
                                for held in sorted(set(kinds))],
     }
     results, rows = {}, []
-    for rule, grid in RULES.items():
+    for rule, (grid, bounded) in RULES.items():
         options = candidates(grid)
         print(f'  rule {rule}: {len(options)} candidates', file=sys.stderr, flush=True)
         matrix = score_matrix(recordings, options)
-        all_pick = options[int(np.argmin(np.median(matrix, axis=1)))]
-        results[rule] = {'picked_on_all': all_pick}
+        ratios = still_ratios(options)
+        allowed = ratios <= STILL_LIMIT if bounded else np.ones(len(options), bool)
+        if not allowed.any():
+            print(f'crossval: rule {rule}: no candidate keeps the still session within '
+                  f'{STILL_LIMIT:g}x the bound', file=sys.stderr)
+            return 1
+        all_index = int(np.argmin(np.where(allowed, np.median(matrix, axis=1), np.inf)))
+        results[rule] = {'picked_on_all': options[all_index],
+                         'still_ratio_of_pick': float(ratios[all_index])}
         for scheme, folds in schemes.items():
-            scores, picks = held_out(matrix, folds)
+            scores, picks = held_out(matrix, folds, allowed)
             row = summary(scores, peer_scores, names)
             row['picks'] = [options[p] for p in picks]
             row['held_out_rms_deg'] = dict(zip(names, scores.tolist()))
             results[rule][scheme] = row
-            rows.append((f'kalman, rule `{rule}`, {scheme}', row))
+            if rule != 'shipped':
+                rows.append((f'kalman, rule `{rule}`, {scheme}', row))
+            elif scheme == 'leave-one-recording-out':   # nothing fitted: one row
+                rows.append(('kalman as shipped (in sample where a default was picked here)',
+                             row))
     for name, values in peer_scores.items():
         others = {k: v for k, v in peer_scores.items() if k != name}
         rows.append((name, summary(values, others | {'kalman': np.full(n, np.inf)}, names)))
@@ -164,7 +205,7 @@ def _run(args, recordings: list[Recording], names: list[str], kinds: list[str]) 
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / 'crossval.md').write_text(table)
     (args.out / 'crossval.json').write_text(json.dumps({
-        'rules': {r: dict(g) for r, g in RULES.items()},
+        'rules': {r: {'grid': g, 'still_bounded': b} for r, (g, b) in RULES.items()},
         'kinds': dict(zip(names, kinds)), 'results': results,
         'peers_rms_deg': {k: dict(zip(names, v.tolist())) for k, v in peer_scores.items()}},
         indent=2))
@@ -188,10 +229,11 @@ def markdown(rows: list, results: dict, count: int, kinds: list[str]) -> str:
               'other peer).', '', 'Picks (what each rule chooses; per fold of '
               'leave-one-kind-out, and on all recordings):', '']
     for rule, result in results.items():
-        if rule == 'fixed':
+        if rule == 'shipped':
             continue
         folds = '; '.join(_option(p) for p in result['leave-one-kind-out']['picks'])
-        lines.append(f'- `{rule}`: on all {count}: {_option(result["picked_on_all"])}; '
+        lines.append(f'- `{rule}`: on all {count}: {_option(result["picked_on_all"])} '
+                     f'(still session {result["still_ratio_of_pick"]:.2f}x the bound); '
                      f'leave-one-kind-out folds: {folds}')
     return '\n'.join(lines) + '\n'
 

@@ -23,9 +23,10 @@ kalman_estimator:
     # Datasheet values, published defaults and physics; docs/accuracy.md says how each was
     # chosen (bench/crossval.py scores the ones chosen from data).
     gyro_noise_density: 8.726646259971648e-05   # rad/s/sqrt(Hz) = 0.005 deg/s/sqrt(Hz)
-    gyro_bias_walk: 1.0e-05                     # rad/s/sqrt(s)
+    gyro_bias_walk: 2.0e-05                     # rad/s/sqrt(s); bench/crossval.py rule
     accel_noise_density: 0.00392266             # m/s^2/sqrt(Hz) = 400 ug/sqrt(Hz)
-    accel_lowpass_time: 1.2                     # s; accelerometer pre-filter, 0 = off
+    accel_lowpass_time: 1.2                     # s; pre-filter, 0 = off; crossval rule
+    bias_follow_time: 20.0                      # s; before any rest; crossval rule
     rest_gyro_threshold: 0.03490658503988659    # rad/s = 2 deg/s; 0 = no rest detection
     rest_accel_threshold: 0.5                   # m/s^2
     rest_time: 1.5                              # s

@@ -92,16 +92,19 @@ def test_after_a_rest_fast_turns_with_a_scale_error_do_not_unlearn_the_bias():
     assert np.max(np.abs(always[swinging, 0] - 0.01)) > 4 * error
 
 
-def test_without_a_rest_the_bias_is_still_learned_from_motion():
-    t, gyro, accel, angle = swinging_with_scale_error(rest_s=0.0, swing_s=120.0, scale=1.0,
+def test_without_a_rest_the_bias_is_learned_from_motion_and_the_prefilter_follows_it():
+    t, gyro, accel, angle = swinging_with_scale_error(rest_s=0.0, swing_s=300.0, scale=1.0,
                                                       bias=0.02)
-    estimate, bias = TiltKalman.batch_states(t, gyro, accel)
-    assert abs(bias[-1, 0] - 0.02) < math.radians(0.1)
-    late = t > 100.0
-    # what is left is the pre-filter's lag T_f·b_x (it turns with the rest bias, here 0)
-    lag = KalmanParams().accel_lowpass_time * 0.02
-    error = np.angle(np.exp(1j * (estimate[late] - angle[late])))
-    assert np.max(np.abs(error)) < 1.1 * lag
+    late = t > 250.0
+    lag = KalmanParams().accel_lowpass_time * 0.02   # the pre-filter's lag T_f·b_x, rad
+    errors = {}
+    for follow in (0.0, KalmanParams().bias_follow_time):
+        estimate, bias = TiltKalman.batch_states(t, gyro, accel,
+                                                 KalmanParams(bias_follow_time=follow))
+        assert abs(bias[-1, 0] - 0.02) < math.radians(0.1)
+        errors[follow] = np.max(np.abs(np.angle(np.exp(1j * (estimate[late] - angle[late])))))
+    assert 0.8 * lag < errors[0.0] < 1.1 * lag     # a pre-filter turning with b_r = 0
+    assert errors[KalmanParams().bias_follow_time] < 0.2 * lag
 
 
 def test_batch_equals_per_sample_through_rest_motion_and_a_gap():

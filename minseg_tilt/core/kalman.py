@@ -115,6 +115,7 @@ KALMAN_RANGES = {
     'rest_accel_threshold': (0.0, 100.0),      # m/s²
     'rest_time': (0.0, 3600.0),                # s
     'rest_filter_time': (1e-3, 100.0),         # s
+    'bias_follow_time': (0.0, 3600.0),         # s; 0 = the rest bias only from rests
     'accel_disturbance_time': (0.0, 100.0),    # s
     'disturbance_window': (0.0, 100.0),        # s
     'gyro_scale_error': (0.0, 1.0),            # fraction; 0 = bias always observable
@@ -134,13 +135,14 @@ class KalmanParams:
     """Tuning of the tilt Kalman filter, in physical units; assign a new one to retune live."""
 
     gyro_noise_density: float = MPU6050_GYRO_NOISE_DENSITY     # rad/s/√Hz, N_g
-    gyro_bias_walk: float = 1e-5                               # rad/s/√s, K_b
+    gyro_bias_walk: float = 2e-5                               # rad/s/√s, K_b (crossval)
     accel_noise_density: float = MPU6050_ACCEL_NOISE_DENSITY   # m/s²/√Hz, N_a
-    accel_lowpass_time: float = 1.2                            # s, T_f; 0 = no pre-filter
+    accel_lowpass_time: float = 1.2                            # s, T_f (crossval); 0 = off
     rest_gyro_threshold: float = math.radians(2.0)             # rad/s, ω_r; 0 = never at rest
     rest_accel_threshold: float = 0.5                          # m/s², a_r
     rest_time: float = 1.5                                     # s, T_r
     rest_filter_time: float = 0.5                              # s, T_l
+    bias_follow_time: float = 20.0                             # s, T_b (crossval); 0 = off
     accel_disturbance_time: float = 0.0                        # s, T_d; 0 = no gating
     disturbance_window: float = 1.0                            # s, T_w
     gyro_scale_error: float = MPU6050_GYRO_SCALE_ERROR         # σ_s, fraction of the rate
@@ -181,6 +183,7 @@ def coefficients(p: KalmanParams) -> np.ndarray:
     c[kernel.ACCEL_BIAS_Z] = p.accel_bias_z
     c[kernel.SCALE_ERROR] = p.gyro_scale_error
     c[kernel.CLIP_DETECTION] = float(p.gyro_clip_detection)
+    c[kernel.FOLLOW_TIME] = p.bias_follow_time
     return c
 
 

@@ -70,7 +70,8 @@ ACCEL_BIAS_Y = 13     # m/s²
 ACCEL_BIAS_Z = 14     # m/s²
 SCALE_ERROR = 15      # σ_s: the gyro's scale-factor and cross-axis error (fraction)
 CLIP_DETECTION = 16   # 1 = find the clipping level from the data when SATURATION is 0
-COEFFICIENT_SIZE = 17
+FOLLOW_TIME = 17      # s: before any rest, b_r follows the learned bias with it (0 = never)
+COEFFICIENT_SIZE = 18
 
 
 @njit
@@ -182,6 +183,13 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     rbx = (1.0 - rest_gain) * x[REST_BIAS] + rest_gain * lgx
     rby = (1.0 - rest_gain) * x[REST_BIAS + 1] + rest_gain * lgy
     rbz = (1.0 - rest_gain) * x[REST_BIAS + 2] + rest_gain * lgz
+    if ok and x[REST_COUNT] == 0.0 and c[FOLLOW_TIME] > 0.0:
+        # never at rest: b_r follows the learned bias slowly, so that the pre-filter does
+        # not lag the up direction by T_f·b forever (the Song trials never rest)
+        k_b = dt / (c[FOLLOW_TIME] + dt)
+        rbx += k_b * (x[B] - rbx)
+        rby += k_b * (x[B + 1] - rby)
+        rbz += k_b * (x[B + 2] - rbz)
     x[REST_BIAS], x[REST_BIAS + 1], x[REST_BIAS + 2] = rbx, rby, rbz
 
     saturation = c[SATURATION]
