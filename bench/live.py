@@ -4,7 +4,8 @@ Benchmark of the live path: serial write to ``tilt/complementary``, CPU per node
 Run with ``./run bench live``. Every figure is measured in this run on this machine:
 
 * the floor: a bare ``Imu`` publish -> subscribe between two processes at 1 kHz;
-* for each deployment (``separate``: driver and three estimators as four processes;
+* for each deployment (``separate``: driver, the three lab estimators and the Kalman
+  estimator as five processes;
   ``pipeline``: all four in one process) and rate (100, 500, 1000 Hz, binary frames): the
   latency from the write of a frame into a pseudo-terminal to the arrival of its
   ``tilt/complementary`` message at a subscriber in a process of its own (p50, p99, max),
@@ -37,7 +38,8 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 DEPLOYMENTS = {
-    'separate': ['driver', 'gyro_estimator', 'accel_estimator', 'complementary_estimator'],
+    'separate': ['driver', 'gyro_estimator', 'accel_estimator', 'complementary_estimator',
+                 'kalman_estimator'],
     'pipeline': ['pipeline'],
 }
 BAUD = 500_000  # a 25-byte frame at 1 kHz needs 250 kbit/s; the pty carries any rate
