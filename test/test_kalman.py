@@ -302,12 +302,36 @@ def test_retuning_live_uses_only_the_new_tuning_from_the_next_sample():
         f.update(*sample)
     fresh = TiltKalman(second)      # the same filter state, cache empty, the new tuning
     fresh._state = np.array(f._state, dtype=float)
-    fresh._state[kalman_kernel.CACHE_DT] = 0.0
+    fresh._state[kalman_kernel.CACHE_DT] = fresh._state[kalman_kernel.CENTER] = 0.0
     fresh._timer = copy.deepcopy(f._timer)
     f.params = second
     out = [f.update(*sample) for sample in zip(t[300:], gyro[300:], accel[300:])]
     expected = [fresh.update(*sample) for sample in zip(t[300:], gyro[300:], accel[300:])]
     np.testing.assert_array_equal(out, expected)
+
+
+def test_jittering_steps_are_expanded_about_the_last_exact_step_to_double_precision():
+    from minseg_tilt.core import kalman_kernel as kk
+    p = KalmanParams()
+    c = coefficients(p)
+    x = np.zeros(kk.STATE_SIZE)
+    kk._cache(x, c, 1e-3)                        # the expansion point
+    for dt in (1e-3 + 2e-5, 1e-3 - 3e-5):       # stamps read from a µs clock jitter so
+        kk._cache(x, c, dt)
+        assert x[kk.CENTER] == 1e-3             # expanded, not recomputed
+        k2 = math.sqrt(p.gyro_bias_walk ** 2 / (p.accel_noise_density / p.gravity) ** 2)
+        k1 = math.sqrt(p.gyro_noise_density ** 2 / (p.accel_noise_density / p.gravity) ** 2
+                       + 2 * k2)
+        exact = {kk.BETA_POWER: math.exp(-dt / p.disturbance_window),
+                 kk.BETA_REST: math.exp(-dt / p.rest_filter_time),
+                 kk.REST_FLOOR: -math.expm1(-dt * p.gyro_bias_walk / p.gyro_noise_density),
+                 kk.K_LOWPASS: -math.expm1(-dt / p.accel_lowpass_time),
+                 kk.STEADY_ANGLE: -math.expm1(-k1 * dt), kk.STEADY_BIAS: k2 * dt}
+        for index, value in exact.items():
+            assert x[index] == pytest.approx(value, rel=1e-14, abs=0.0)
+    kk._cache(x, c, 2e-3)                        # far away: a new expansion point
+    assert x[kk.CENTER] == 2e-3
+    assert x[kk.BETA_REST] == math.exp(-2e-3 / p.rest_filter_time)
 
 
 PLAIN_PYTHON = """

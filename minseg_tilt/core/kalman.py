@@ -229,6 +229,7 @@ class TiltKalman(_TiltEstimator):
             self._coefficients = self._coefficients.tolist()
         if hasattr(self, '_state'):
             self._state[kernel.CACHE_DT] = 0.0   # what depended on the old tuning
+            self._state[kernel.CENTER] = 0.0
 
     def reset(self) -> None:
         """Restart: forget the up direction and the learned bias."""

@@ -44,7 +44,18 @@ CLIP_VAR = 35       # P_c, rad²: the angle not known since the gyro clipped
 PEAK = 36           # (3) rad/s, the largest |ω| seen on each axis
 PEAK_RUN = 39       # (3) how many samples in a row read exactly that largest |ω|
 CLIP_LEVEL = 42     # (3) rad/s, the clipping level found on each axis (0 = none yet)
-STATE_SIZE = 45
+# the expansion point of the cache: dt_c (s) and exp(−a·dt_c) of each rate a (1/s) below
+CENTER = 45         # s, 0 = none (the tuning changed)
+CENTER_EXP = 46     # (5) exp(−a·dt_c) for RATES, in their order
+CENTER_EXPM1 = 51   # (5) 1 − exp(−a·dt_c)
+RATES = 56          # (5) 1/T_w, 1/T_l, K_b/N_g, 1/T_f, k₁ (1/s)
+MAX_RATE = 61       # the largest of them, 1/s
+K2 = 62             # k₂ = √(q_b/r), 1/s²
+STATE_SIZE = 63
+# a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
+# (the third-order series of exp is exact in double there) instead of recomputed: stamps
+# that jitter (a device clock read in µs) then cost no exponential per sample
+EXPANSION_RANGE = 1e-4
 
 # A gyro clips at its full scale: it then reads the same extreme value sample after sample.
 # Three identical readings in a row at the largest |ω| seen on an axis, above the smallest
@@ -313,19 +324,48 @@ def _clipped(x, axis: int, value: float) -> bool:
 
 @njit
 def _cache(x, c, dt: float) -> None:
-    """Compute what depends on dt (s) alone into the state's cache."""
-    x[CACHE_DT] = dt
-    x[BETA_POWER] = math.exp(-dt / c[WINDOW])
-    x[BETA_REST] = math.exp(-dt / c[REST_FILTER])
-    x[REST_FLOOR] = 1.0
-    if c[GYRO_NOISE] > 0.0:
-        x[REST_FLOOR] = -math.expm1(-dt * c[BIAS_WALK] / c[GYRO_NOISE])
-    if c[LOWPASS_TIME] > 0.0:
-        x[K_LOWPASS] = -math.expm1(-dt / c[LOWPASS_TIME])
+    """
+    Compute what depends on dt (s) alone into the state's cache.
+
+    Near the expansion point dt_c the exponentials exp(−a·dt) are exp(−a·dt_c) times the
+    series of exp(−a·(dt − dt_c)); farther away dt becomes the new expansion point.
+    """
     noise = c[ACCEL_NOISE] * c[ACCEL_NOISE]
     r = noise / (c[GRAVITY] * c[GRAVITY])
-    x[STEADY_ANGLE], x[STEADY_BIAS], x[STEADY_REF] = steady_gains(
-        dt, c[GYRO_NOISE] * c[GYRO_NOISE], r, c[BIAS_WALK] * c[BIAS_WALK])
+    q_g = c[GYRO_NOISE] * c[GYRO_NOISE]
+    q_b = c[BIAS_WALK] * c[BIAS_WALK]
+    center = x[CENTER]
+    if center <= 0.0 or abs(dt - center) * x[MAX_RATE] > EXPANSION_RANGE:
+        x[RATES] = 1.0 / c[WINDOW]
+        x[RATES + 1] = 1.0 / c[REST_FILTER]
+        x[RATES + 2] = c[BIAS_WALK] / c[GYRO_NOISE] if c[GYRO_NOISE] > 0.0 else 0.0
+        x[RATES + 3] = 1.0 / c[LOWPASS_TIME] if c[LOWPASS_TIME] > 0.0 else 0.0
+        x[K2] = math.sqrt(q_b / r)
+        x[RATES + 4] = math.sqrt(q_g / r + 2.0 * x[K2])   # k₁
+        x[MAX_RATE] = max(x[RATES], x[RATES + 1], x[RATES + 2], x[RATES + 3], x[RATES + 4])
+        x[CENTER] = center = dt
+        for i in range(5):
+            x[CENTER_EXP + i] = math.exp(-x[RATES + i] * dt)
+            x[CENTER_EXPM1 + i] = -math.expm1(-x[RATES + i] * dt)
+    delta = dt - center
+    x[CACHE_DT] = dt
+    x[BETA_POWER] = x[CENTER_EXP] - _change(x, 0, delta)
+    x[BETA_REST] = x[CENTER_EXP + 1] - _change(x, 1, delta)
+    x[REST_FLOOR] = x[CENTER_EXPM1 + 2] + _change(x, 2, delta) if c[GYRO_NOISE] > 0.0 else 1.0
+    x[K_LOWPASS] = x[CENTER_EXPM1 + 3] + _change(x, 3, delta)
+    x[STEADY_ANGLE] = x[CENTER_EXPM1 + 4] + _change(x, 4, delta)
+    x[STEADY_BIAS] = x[K2] * dt
+    q = q_g * dt                       # the reference stage's gain, as in steady_gains
+    r_k = r / dt
+    prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r_k))
+    x[STEADY_REF] = prior / (prior + r_k)
+
+
+@njit
+def _change(x, i: int, delta: float) -> float:
+    """Return exp(−a·dt_c)·(1 − exp(−a·δ)) for rate i, by the series to third order in a·δ."""
+    u = x[RATES + i] * delta
+    return x[CENTER_EXP + i] * (u - 0.5 * u * u + u * u * u / 6.0)
 
 
 @njit
