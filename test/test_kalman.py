@@ -67,7 +67,8 @@ def test_a_slow_steady_turn_is_not_taken_for_a_bias():
 
 
 def swinging_with_scale_error(rest_s, swing_s, rate=200.0, bias=0.01, scale=1.03):
-    """Return t, gyro, accel: rest_s of rest, then swinging about x at up to 3 rad/s.
+    """
+    Return t, gyro, accel: rest_s of rest, then swinging about x at up to 3 rad/s.
 
     The gyro reads scale·ω + bias: a scale-factor error of 3 % that reads like a bias
     whenever the sensor turns.
