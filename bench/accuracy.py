@@ -258,14 +258,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         real = load_all(args.data)
+        config = shipped_config()
+        sims = sim_recordings(args.sim_rate)
+        scores, throughput, estimates = run(real + sims, config)
+        costs = speed.measure(real)
     except DataError as error:
         print(f'accuracy: {error}', file=sys.stderr)
         return 1
-    config = shipped_config()
-    sims = sim_recordings(args.sim_rate)
-    try:
-        scores, throughput, estimates = run(real + sims, config)
-        costs = speed.measure(real)
     except KeyboardInterrupt:
         print('accuracy: interrupted', file=sys.stderr)
         return 130

@@ -145,16 +145,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         recordings = load_all(args.data)
+        names = [rec.name for rec in recordings]
+        kinds = [kind(name) for name in names]
+        if len(set(kinds)) < 2:
+            print('crossval: needs recordings of at least two kinds', file=sys.stderr)
+            return 1
+        return _run(args, recordings, names, kinds)
     except DataError as error:
         print(f'crossval: {error}', file=sys.stderr)
         return 1
-    names = [rec.name for rec in recordings]
-    kinds = [kind(name) for name in names]
-    if len(recordings) < 2 or len(set(kinds)) < 2:
-        print('crossval: needs at least two recordings of two kinds', file=sys.stderr)
-        return 1
-    try:
-        return _run(args, recordings, names, kinds)
     except KeyboardInterrupt:
         print('crossval: interrupted', file=sys.stderr)
         return 130

@@ -64,6 +64,9 @@ def load_all(folder: Path) -> list[Recording]:
             raise DataError(f'cannot read {path}: {reason}') from None
         if len(recordings[-1]) < 2:
             raise DataError(f'{path}: fewer than two samples')
+        if not recordings[-1].score_mask().any():
+            raise DataError(f'{path}: no sample would be scored (no finite reference after '
+                            'the first 2 s)')
     return recordings
 
 

@@ -8,6 +8,7 @@ BENCH = Path(__file__).resolve().parents[1] / 'bench'
 sys.path.insert(0, str(BENCH))
 
 import accuracy  # noqa: E402
+import crossval  # noqa: E402
 from datasets import DataError, discover, is_uniform, load_all, resampled  # noqa: E402
 from minseg_tilt.core.recordings import Recording  # noqa: E402
 import numpy as np  # noqa: E402
@@ -60,6 +61,14 @@ def test_a_recording_that_cannot_be_read_is_named_in_one_line(tmp_path):
         load_all(tmp_path)
 
 
+def test_a_recording_with_nothing_to_score_is_refused(tmp_path):
+    write_recording(tmp_path / 'short.csv', n=150)     # 1.5 s: all within the settling time
+    with pytest.raises(DataError, match=r'short\.csv: no sample would be scored'):
+        load_all(tmp_path)
+    write_recording(tmp_path / 'short.csv', n=300)
+    assert [rec.name for rec in load_all(tmp_path)] == ['short']
+
+
 def test_resampling_gives_uniform_steps_with_the_signals_and_the_wrapped_truth():
     t = np.array([0.0, 0.01, 0.02, 0.05, 0.06, 0.07])
     truth = np.array([3.10, 3.12, 3.14, -3.12, -3.10, -3.08])   # through ±pi
@@ -88,3 +97,38 @@ def test_summary_counts_where_each_filter_is_best_and_names_its_worst_recording(
     table = accuracy.markdown_table(scores, {'kalman': 2e6, 'vqf': 3e6}, ['r1', 'r2', 'r3'])
     assert '| best on (recordings) | 2 | 1 | – |' in table
     assert '| worst recording | 0.900 (r2) | 0.600 (r3) | 0.600 (r3) |' in table
+
+
+@pytest.mark.parametrize('name, kind', [
+    ('broad/01_undisturbed_slow_rotation_A', 'rotation'),
+    ('broad/16_undisturbed_fast_translation_B', 'translation'),
+    ('broad/21_undisturbed_fast_combined', 'translation'),
+    ('broad/32_disturbed_attached_magnet_1cm', 'disturbed'),
+    ('song_mpu6050_encoder/roll_slow_first300s', 'song'),
+])
+def test_recordings_are_grouped_into_the_issue_kinds(name, kind):
+    assert crossval.kind(name) == kind
+
+
+def test_a_rule_is_scored_only_on_what_it_did_not_pick_on():
+    # options (rows) by recordings (columns): option 1 would be best on r3 alone
+    matrix = np.array([[0.1, 0.2, 0.3, 0.9],
+                       [0.5, 0.6, 0.7, 0.1]])
+    folds = [np.arange(4) == j for j in range(4)]
+    scores, picks = crossval.held_out(matrix, folds, np.ones(2, bool))
+    assert picks == [0, 0, 0, 0]       # picked on the other three, option 0 always wins
+    np.testing.assert_array_equal(scores, [0.1, 0.2, 0.3, 0.9])   # r3 pays for it
+    scores, picks = crossval.held_out(matrix, folds, np.array([False, True]))
+    assert picks == [1, 1, 1, 1]       # a candidate that breaks a constraint is never picked
+    np.testing.assert_array_equal(scores, matrix[1])
+
+
+@pytest.mark.parametrize('value, best, worse', [
+    (0.45, 0.35, False),    # 0.1 more: at the margin
+    (0.46, 0.35, True),
+    (2.25, 2.0, False),     # 12.5 % more, 15 % of 2.0 is 0.3
+    (2.31, 2.0, True),
+])
+def test_worse_than_the_best_peer_means_by_more_than_a_tenth_of_a_degree_or_15_percent(
+        value, best, worse):
+    assert crossval.is_worse(value, best) is worse
