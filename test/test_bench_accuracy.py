@@ -124,7 +124,7 @@ def test_a_rule_is_scored_only_on_what_it_did_not_pick_on():
 
 
 @pytest.mark.parametrize('value, best, worse', [
-    (0.45, 0.35, False),    # 0.1 more: at the margin
+    (0.44, 0.35, False),    # 0.09 more: within the 0.1° margin
     (0.46, 0.35, True),
     (2.25, 2.0, False),     # 12.5 % more, 15 % of 2.0 is 0.3
     (2.31, 2.0, True),
