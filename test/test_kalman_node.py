@@ -74,3 +74,27 @@ def test_kalman_node_parameters_are_live_ranged_and_reset_restarts(ros):
     assert node.estimator.gyro_bias[0] != 0.0
     assert ros.call(Trigger, 'kalman_estimator/reset', Trigger.Request()).success
     assert wait_for(lambda: node.estimator.gyro_bias == (0.0, 0.0, 0.0))
+
+
+WITHOUT_NUMBA = """
+import sys
+sys.modules['numba'] = None          # as if numba were not installed
+import rclpy
+from minseg_tilt.kalman_estimator import KalmanEstimatorNode
+rclpy.init()
+node = KalmanEstimatorNode()
+print(node.estimator.update(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8)))
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+def test_without_numba_the_node_still_runs_and_says_it_is_slower_in_one_line():
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, '-c', WITHOUT_NUMBA], capture_output=True,
+                          text=True, timeout=60, cwd=Path(__file__).parents[1])
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == '0.0'
+    warnings = [line for line in done.stderr.splitlines() if 'numba' in line]
+    assert len(warnings) == 1 and 'plain Python' in warnings[0]
