@@ -7,7 +7,8 @@ Beside the tilt it publishes the x component of the gyro bias it has learned on
 
 import dataclasses
 
-from minseg_tilt.core.kalman import KALMAN_RANGES, KalmanParams, TiltKalman
+from minseg_tilt.core.compiled import COMPILED
+from minseg_tilt.core.kalman import KALMAN_RANGES, KalmanParams, TiltKalman, warm_up
 from minseg_tilt.estimator_node import BIAS_AND_TIMING_SPECS, EstimatorNode, TILT_QOS
 from minseg_tilt.parameters import Spec
 from minseg_tilt.spin import main_for
@@ -42,15 +43,29 @@ KALMAN_SPECS = (
     Spec('rest_filter_time', _DEFAULTS.rest_filter_time, 'Rest detection: time constant of '
          'the gyro and accelerometer low pass (VQF: 0.5 s)', 's',
          KALMAN_RANGES['rest_filter_time']),
+    Spec('bias_follow_time', _DEFAULTS.bias_follow_time, 'Before the first rest, the rest '
+         'bias that turns the pre-filter follows the learned bias with this time constant '
+         '(a sensor that never rests); 0 = only rests set it', 's',
+         KALMAN_RANGES['bias_follow_time']),
     Spec('accel_disturbance_time', _DEFAULTS.accel_disturbance_time, 'Correlation time of '
          'the acceleration not explained by gravity: the larger, the more the accelerometer '
          'weight falls while | |a| - g | is large (Task 8)', 's',
          KALMAN_RANGES['accel_disturbance_time']),
     Spec('disturbance_window', _DEFAULTS.disturbance_window, 'Averaging time of '
          '(|a| - g)^2, the disturbance power', 's', KALMAN_RANGES['disturbance_window']),
+    Spec('gyro_scale_error', _DEFAULTS.gyro_scale_error, 'Gyro scale-factor error as a '
+         'fraction of the rate (MPU-6050 datasheet: 3 %): while it exceeds what is not known '
+         'of the bias, motion does not teach the bias; 0 = always learn from motion', '1',
+         KALMAN_RANGES['gyro_scale_error']),
+    Spec('gyro_bias_sigma', _DEFAULTS.gyro_bias_sigma, 'Uncertainty of the gyro bias before '
+         'any rest (MPU-6050 datasheet zero-rate tolerance: 20 deg/s); a rest measures it',
+         'rad/s', KALMAN_RANGES['gyro_bias_sigma']),
     Spec('gyro_full_scale', _DEFAULTS.gyro_full_scale, 'Gyro full scale: a reading at it is '
          'clipped and not trusted (Task 7); 0 disables the check', 'rad/s',
          KALMAN_RANGES['gyro_full_scale']),
+    Spec('gyro_clip_detection', _DEFAULTS.gyro_clip_detection, 'With gyro_full_scale 0: '
+         'take three identical readings in a row at the largest rate seen (above 125 deg/s) '
+         'as the clipping level'),
     Spec('gravity', _DEFAULTS.gravity, 'Local gravity', 'm/s^2', KALMAN_RANGES['gravity']),
 )
 
@@ -61,6 +76,11 @@ class KalmanEstimatorNode(EstimatorNode):
     def __init__(self, **kwargs) -> None:
         super().__init__('kalman_estimator', TiltKalman, 'tilt/kalman', KALMAN_SPECS, **kwargs)
         self._bias_publisher = self.create_publisher(Float64, 'tilt/kalman/gyro_bias', TILT_QOS)
+        if not COMPILED:
+            self.get_logger().warning(
+                'numba is not installed: the Kalman filter runs as plain Python (the same '
+                'numbers, about 3x the CPU per sample; pip install -r requirements.txt)')
+        warm_up()   # compile (or load the cached kernel) now, not on the first sample
 
     def _params(self, values: dict) -> KalmanParams:
         fields = {f.name for f in dataclasses.fields(KalmanParams)}

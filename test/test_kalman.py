@@ -1,11 +1,13 @@
 """Tests of the tilt Kalman filter and the complementary filter with options."""
 
+import copy
 import dataclasses
 import math
 from pathlib import Path
 
 from minseg_tilt.core.estimators import ComplementaryFilter, EstimatorParams
-from minseg_tilt.core.kalman import gains, KalmanParams, rotations, TiltKalman
+from minseg_tilt.core.kalman import coefficients, KalmanParams, TiltKalman
+from minseg_tilt.core.kalman_kernel import gains
 from minseg_tilt.core.recordings import find_recordings, load_recording
 from minseg_tilt.core.recursion import linear_recursion
 import numpy as np
@@ -39,14 +41,6 @@ def test_linear_recursion_equals_the_loop():
     np.testing.assert_allclose(linear_recursion(m, c), np.array(x), rtol=1e-12, atol=1e-12)
 
 
-def test_rotations_match_the_matrix_exponential():
-    from scipy.linalg import expm
-    phi = np.array([[0.3, -0.2, 0.1], [1e-6, 0.0, -2e-6], [0.0, 0.0, 0.0]])
-    for p, r in zip(phi, rotations(phi)):
-        skew = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
-        np.testing.assert_allclose(r, expm(skew), atol=1e-14)
-
-
 def test_still_sensor_learns_the_whole_bias_at_rest_and_holds_the_tilt():
     t, gyro, accel = still()
     angle, bias = TiltKalman.batch_states(t, gyro, accel)
@@ -70,6 +64,48 @@ def test_a_slow_steady_turn_is_not_taken_for_a_bias():
     gyro[:, 2] = math.radians(3.0)               # turning about the vertical at 3 °/s
     _, bias = TiltKalman.batch_states(t, gyro, accel)
     assert abs(bias[-1, 2]) < math.radians(0.1)
+
+
+def swinging_with_scale_error(rest_s, swing_s, rate=200.0, bias=0.01, scale=1.03):
+    """
+    Return t, gyro, accel: rest_s of rest, then swinging about x at up to 3 rad/s.
+
+    The gyro reads scale·ω + bias: a scale-factor error of 3 % that reads like a bias
+    whenever the sensor turns.
+    """
+    t = np.arange(int((rest_s + swing_s) * rate)) / rate
+    moving = t >= rest_s
+    omega = np.where(moving, 3.0 * np.sin(2.0 * (t - rest_s)), 0.0)
+    angle = np.cumsum(omega) / rate
+    gyro = np.zeros((len(t), 3))
+    gyro[:, 0] = scale * omega + bias
+    accel = np.column_stack([np.zeros(len(t)), G * np.sin(angle), G * np.cos(angle)])
+    return t, gyro, accel, angle
+
+
+def test_after_a_rest_fast_turns_with_a_scale_error_do_not_unlearn_the_bias():
+    t, gyro, accel, _ = swinging_with_scale_error(rest_s=5.0, swing_s=40.0)
+    _, bias = TiltKalman.batch_states(t, gyro, accel)
+    _, always = TiltKalman.batch_states(t, gyro, accel, KalmanParams(gyro_scale_error=0.0))
+    swinging = t > 5.0
+    error = np.max(np.abs(bias[swinging, 0] - 0.01))
+    assert error < math.radians(0.05)
+    assert np.max(np.abs(always[swinging, 0] - 0.01)) > 4 * error
+
+
+def test_without_a_rest_the_bias_is_learned_from_motion_and_the_prefilter_follows_it():
+    t, gyro, accel, angle = swinging_with_scale_error(rest_s=0.0, swing_s=300.0, scale=1.0,
+                                                      bias=0.02)
+    late = t > 250.0
+    lag = KalmanParams().accel_lowpass_time * 0.02   # the pre-filter's lag T_f·b_x, rad
+    errors = {}
+    for follow in (0.0, KalmanParams().bias_follow_time):
+        estimate, bias = TiltKalman.batch_states(t, gyro, accel,
+                                                 KalmanParams(bias_follow_time=follow))
+        assert abs(bias[-1, 0] - 0.02) < math.radians(0.1)
+        errors[follow] = np.max(np.abs(np.angle(np.exp(1j * (estimate[late] - angle[late])))))
+    assert 0.8 * lag < errors[0.0] < 1.1 * lag     # a pre-filter turning with b_r = 0
+    assert errors[KalmanParams().bias_follow_time] < 0.2 * lag
 
 
 def test_batch_equals_per_sample_through_rest_motion_and_a_gap():
@@ -133,19 +169,52 @@ def test_prefilter_rejects_a_vibration_without_lagging_the_rotation():
     assert with_prefilter < math.radians(0.1)
 
 
-def test_saturated_rate_is_not_trusted():
-    n, rate = 400, 100.0
+def clipped_turn(full_scale=math.radians(250.0), n=600, rate=100.0):
+    """Return t, gyro, accel, angle: a 350 °/s turn of 0.3 s that the gyro clips."""
     t = np.arange(n) / rate
     true_rate = np.where((t > 1.0) & (t < 1.3), math.radians(350.0), 0.0)
     angle = np.cumsum(true_rate) / rate
-    clipped = np.clip(true_rate, -math.radians(250.0), math.radians(250.0))
+    clipped = np.clip(true_rate, -full_scale, full_scale)
     gyro = np.column_stack([clipped, np.zeros(n), np.zeros(n)])
     accel = np.column_stack([np.zeros(n), G * np.sin(angle), G * np.cos(angle)])
-    on = TiltKalman.batch(t, gyro, accel, KalmanParams())
-    off = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0))
-    error_on = np.angle(np.exp(1j * (on[-1] - angle[-1])))
-    error_off = np.angle(np.exp(1j * (off[-1] - angle[-1])))
-    assert abs(error_on) < 0.5 * abs(error_off)
+    return t, gyro, accel, angle
+
+
+def rms_after(t, estimate, angle, start, stop):
+    error = np.angle(np.exp(1j * (estimate - angle)))[(t > start) & (t < stop)]
+    return math.sqrt(np.mean(error ** 2))
+
+
+def test_after_a_clipped_turn_the_accelerometer_is_trusted_until_the_angle_is_back():
+    t, gyro, accel, angle = clipped_turn()
+    known = TiltKalman.batch(t, gyro, accel, KalmanParams())
+    ignored = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0,
+                                                            gyro_clip_detection=False))
+    assert rms_after(t, known, angle, 1.3, 3.0) < 0.2 * rms_after(t, ignored, angle, 1.3, 3.0)
+
+
+def test_an_unknown_full_scale_is_found_from_the_clipped_readings():
+    t, gyro, accel, angle = clipped_turn(full_scale=math.radians(300.0))
+    found = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0))
+    known = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=math.radians(300.0)))
+    ignored = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0,
+                                                            gyro_clip_detection=False))
+    assert rms_after(t, found, angle, 1.3, 3.0) < 0.2 * rms_after(t, ignored, angle, 1.3, 3.0)
+    assert rms_after(t, found, angle, 1.3, 3.0) < 1.5 * rms_after(t, known, angle, 1.3, 3.0)
+
+
+def test_two_equal_peak_readings_or_a_slow_plateau_are_not_clipping():
+    t, gyro, accel, _ = clipped_turn()
+    plain = KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=False)
+    detecting = KalmanParams(gyro_full_scale=0.0)
+    twice = gyro.copy()
+    twice[100:131, 0] = np.linspace(0.0, 5.0, 31)
+    twice[131, 0] = 5.0                           # the peak read twice only
+    slow = gyro.copy()
+    slow[100:131, 0] = math.radians(100.0)        # a steady 100 °/s: below any full scale
+    for case in (twice, slow):
+        np.testing.assert_array_equal(TiltKalman.batch(t, case, accel, detecting),
+                                      TiltKalman.batch(t, case, accel, plain))
 
 
 def test_parameters_out_of_range_are_refused():
@@ -196,24 +265,102 @@ def test_recording_batch_equals_per_sample():
 
 
 def test_accelerometer_weight_falls_with_the_unexplained_acceleration():
-    p = KalmanParams(accel_disturbance_time=0.1)
-    dt = np.full(3, 0.01)
-    noise_floor = p.accel_noise_density ** 2 / 0.01
-    g = gains(dt, np.array([noise_floor, 1.0, 100.0]), np.zeros(3, bool), np.full(3, 1e6), p)
-    assert g.angle[0] > g.angle[1] > g.angle[2]
-    assert g.bias[0] > g.bias[1] > g.bias[2]
-    off = gains(dt, np.array([100.0] * 3), np.zeros(3, bool), np.full(3, 1e6), KalmanParams())
-    np.testing.assert_allclose(off.angle, g.angle[0])
+    c = coefficients(KalmanParams(accel_disturbance_time=0.1))
+    noise_floor = KalmanParams().accel_noise_density ** 2 / 0.01
+    g = [gains(0.01, power, False, 1e6, c) for power in (noise_floor, 1.0, 100.0)]
+    assert g[0][0] > g[1][0] > g[2][0]       # angle gain
+    assert g[0][1] > g[1][1] > g[2][1]       # bias gain
+    off = gains(0.01, 100.0, False, 1e6, coefficients(KalmanParams()))
+    assert off[0] == pytest.approx(g[0][0], rel=1e-12)
 
 
 def test_growing_memory_gains_start_the_filter_and_hand_over_to_steady_state():
     p = KalmanParams()
-    n = np.array([2.0, 10.0, 1e7])
-    g = gains(np.full(3, 0.01), np.zeros(3), np.zeros(3, bool), n, p)
-    np.testing.assert_allclose(g.angle[:2], 2 * (2 * n[:2] - 1) / (n[:2] * (n[:2] + 1)))
-    assert g.angle[2] == pytest.approx(-math.expm1(-0.01 * math.sqrt(
+    c = coefficients(p)
+    for n in (2.0, 10.0):
+        assert gains(0.01, 0.0, False, n, c)[0] == pytest.approx(
+            2 * (2 * n - 1) / (n * (n + 1)), rel=1e-12)
+    assert gains(0.01, 0.0, False, 1e7, c)[0] == pytest.approx(-math.expm1(-0.01 * math.sqrt(
         p.gyro_noise_density ** 2 / (p.accel_noise_density / p.gravity) ** 2
         + 2 * p.gyro_bias_walk / (p.accel_noise_density / p.gravity))))
+
+
+def test_saturated_sample_gets_no_bias_gain_and_trusts_the_accelerometer_more():
+    c = coefficients(KalmanParams())
+    clipped, free = gains(0.01, 0.0, True, 1e6, c), gains(0.01, 0.0, False, 1e6, c)
+    assert clipped[1] == 0.0 < free[1]
+    assert clipped[0] > free[0]
+
+
+def test_retuning_live_uses_only_the_new_tuning_from_the_next_sample():
+    from minseg_tilt.core import kalman_kernel
+    t, gyro, accel = still(n=600)
+    gyro[:, 0] += 2.0 * np.sin(3.0 * t)
+    accel[:, 1] += 3.0 * np.sin(11.0 * t)
+    first, second = KalmanParams(), KalmanParams(accel_lowpass_time=0.2, gyro_bias_walk=1e-3)
+    f = TiltKalman(first)
+    for sample in zip(t[:300], gyro[:300], accel[:300]):
+        f.update(*sample)
+    fresh = TiltKalman(second)      # the same filter state, cache empty, the new tuning
+    fresh._state = np.array(f._state, dtype=float)
+    fresh._state[kalman_kernel.CACHE_DT] = fresh._state[kalman_kernel.CENTER] = 0.0
+    fresh._timer = copy.deepcopy(f._timer)
+    f.params = second
+    out = [f.update(*sample) for sample in zip(t[300:], gyro[300:], accel[300:])]
+    expected = [fresh.update(*sample) for sample in zip(t[300:], gyro[300:], accel[300:])]
+    np.testing.assert_array_equal(out, expected)
+
+
+def test_jittering_steps_are_expanded_about_the_last_exact_step_to_double_precision():
+    from minseg_tilt.core import kalman_kernel as kk
+    p = KalmanParams()
+    c = coefficients(p)
+    x = np.zeros(kk.STATE_SIZE)
+    kk._cache(x, c, 1e-3)                        # the expansion point
+    for dt in (1e-3 + 2e-5, 1e-3 - 3e-5):       # stamps read from a µs clock jitter so
+        kk._cache(x, c, dt)
+        assert x[kk.CENTER] == 1e-3             # expanded, not recomputed
+        k2 = math.sqrt(p.gyro_bias_walk ** 2 / (p.accel_noise_density / p.gravity) ** 2)
+        k1 = math.sqrt(p.gyro_noise_density ** 2 / (p.accel_noise_density / p.gravity) ** 2
+                       + 2 * k2)
+        exact = {kk.BETA_POWER: math.exp(-dt / p.disturbance_window),
+                 kk.BETA_REST: math.exp(-dt / p.rest_filter_time),
+                 kk.REST_FLOOR: -math.expm1(-dt * p.gyro_bias_walk / p.gyro_noise_density),
+                 kk.K_LOWPASS: -math.expm1(-dt / p.accel_lowpass_time),
+                 kk.STEADY_ANGLE: -math.expm1(-k1 * dt), kk.STEADY_BIAS: k2 * dt}
+        for index, value in exact.items():
+            assert x[index] == pytest.approx(value, rel=1e-14, abs=0.0)
+    kk._cache(x, c, 2e-3)                        # far away: a new expansion point
+    assert x[kk.CENTER] == 2e-3
+    assert x[kk.BETA_REST] == math.exp(-2e-3 / p.rest_filter_time)
+
+
+PLAIN_PYTHON = """
+import sys
+sys.modules['numba'] = None          # as if numba were not installed
+import numpy as np
+from minseg_tilt.core.compiled import COMPILED
+from minseg_tilt.core.kalman import TiltKalman
+data = np.load(sys.argv[1])
+angle, bias = TiltKalman.batch_states(data['t'], data['gyro'], data['accel'])
+np.savez(sys.argv[2], angle=angle, bias=bias, compiled=COMPILED)
+"""
+
+
+def test_without_numba_the_plain_python_kernel_gives_the_same_numbers(tmp_path):
+    import subprocess
+    import sys
+    t, gyro, accel = still(n=2000)
+    gyro[:, 0] += 1.5 * np.sin(2.0 * t)
+    accel[:, 2] += 2.0 * np.sin(9.0 * t)
+    np.savez(tmp_path / 'in.npz', t=t, gyro=gyro, accel=accel)
+    subprocess.run([sys.executable, '-c', PLAIN_PYTHON, str(tmp_path / 'in.npz'),
+                    str(tmp_path / 'out.npz')], check=True, cwd=Path(__file__).parents[1])
+    out = np.load(tmp_path / 'out.npz')
+    assert not out['compiled']
+    angle, bias = TiltKalman.batch_states(t, gyro, accel)
+    np.testing.assert_allclose(out['angle'], angle, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out['bias'], bias, rtol=0, atol=1e-12)
 
 
 def test_options_filter_upside_down_with_spikes_stays_on_its_branch():
