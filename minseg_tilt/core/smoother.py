@@ -1,0 +1,253 @@
+"""
+Fixed-interval smoother: the tilt (rad) of a whole recording from every sample around it.
+
+Two-filter form (Fraser and Potter 1969; Mayne 1966). The causal Kalman filter
+(:class:`minseg_tilt.core.kalman.TiltKalman`) runs forward over the samples it keeps, and
+the same filter runs over them time-reversed: stamps t → −t in reverse order, gyro rate
+ω → −ω, and the rate of the step from sample k + 1 back to k is ω(k + 1), the one the
+forward pass integrates over that interval (feeding ω(k) instead puts the backward pass a
+whole step, θ̇·dt, behind the motion). The two estimates use disjoint information (the
+past, the future) and are combined per sample by inverse-variance weighting:
+
+* θ = θ_f + P_f/(P_f + P_b)·wrap(θ_b − θ_f),  P = P_f·P_b/(P_f + P_b)  (information adds),
+
+exact for the linear-Gaussian model of the filter, the per-axis angle with a random-walk
+gyro bias observed by the accelerometer direction, in which the forward and backward
+filters are independent given the state. Each pass's angle variance (rad²) follows that
+model in closed form, as the filter's gains do:
+
+* steady state P_ss = r·k₁, r = (N_a/g)² (rad²·s), k₁ = √(q_g/r + 2√(q_b/r)) (1/s), the
+  continuous-time Riccati solution for q_g = N_g², q_b = K_b²;
+* after a seed (the first sample, a restart after a gap) the variance of an unknown
+  constant angle and bias fitted to n samples of variance r/dt, 2(2n − 1)/(n(n + 1))·r/dt;
+* after a sample with a clipped gyro axis (Task 7: the filter takes the accelerometer's
+  direction there, variance r/dt) that variance decaying as the steady-state loop of the
+  model corrects it, (r/dt)·e(t)², e(t) of :func:`recovery`, added to the larger of the two
+  above;
+
+so where one pass has just started or has just come out of a clipped stretch the other
+carries the estimate. Inside a run of clipped samples neither pass knows the rotation: there
+the smoothed angle is the Brownian bridge between the smoothed angles at the run's two ends
+(its mean is the linear interpolation in time), the exact smoother of a random-walk angle
+whose rate is unknown.
+
+The datasheet noise figures give the variance's shape, not its size: motion and a real
+sensor's errors are far larger than white noise of density N_a. The size is measured from
+the data by covariance matching on the one quantity whose variance the model predicts
+without a truth, the disagreement d = wrap(θ_b − θ_f), of variance P_f + P_b: the model's
+variances are scaled by c = ⟨d²⟩/⟨P_f + P_b⟩ averaged over CONSISTENCY_WINDOW filter time
+constants 1/k₁ about each sample, and never below the datasheet (c ≥ 1). An error the two
+passes share (a sustained acceleration both see the same way, a wrong accelerometer offset)
+does not show in d and is not in the standard deviation.
+
+Both passes see exactly the samples the forward filter keeps (finite, non-zero
+acceleration, a usable stamp: :mod:`minseg_tilt.core.timing`), so gaps, non-positive steps
+and non-finite samples are handled as the filter handles them; a sample neither pass
+estimates is NaN in both outputs.
+"""
+
+from dataclasses import dataclass, replace
+import math
+
+from minseg_tilt.core.estimators import wrap_angle
+from minseg_tilt.core.kalman import KalmanParams, TiltKalman
+from minseg_tilt.core.scaling import SATURATION_FRACTION
+import numpy as np
+
+CONSISTENCY_WINDOW = 10.0  # filter time constants 1/k₁ over which ⟨d²⟩ is averaged
+
+
+@dataclass(frozen=True)
+class Smoothed:
+    """The smoothed tilt (rad), its standard deviation (rad) and the two passes (rad)."""
+
+    tilt: np.ndarray       # (N,) rad, NaN where no pass estimates the sample
+    std: np.ndarray        # (N,) rad, 1 sigma
+    forward: np.ndarray    # (N,) rad, the causal filter's estimate
+    backward: np.ndarray   # (N,) rad, the time-reversed filter's estimate
+
+
+def steady_state(params: KalmanParams) -> tuple[float, float]:
+    """Return (r in rad²·s, k₁ in 1/s) of the per-axis angle-and-bias model of the filter."""
+    r = (params.accel_noise_density / params.gravity) ** 2
+    k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
+    return r, math.sqrt(params.gyro_noise_density ** 2 / r + 2.0 * k2)
+
+
+def recovery(elapsed: np.ndarray, params: KalmanParams) -> np.ndarray:
+    """
+    Return e(t)/e₀ of the filter's angle error t = ``elapsed`` s after it was set to e₀.
+
+    The steady-state loop of the angle-and-bias model, ė = −k₁·e − β, β̇ = k₂·e, from
+    (e₀, 0): e(t) = e^(−k₁t/2)·(cosh γt − (k₁/2)·sinh(γt)/γ), γ = √(k₁²/4 − k₂) (real or
+    imaginary; γ → 0 gives the critically damped 1 − k₁t/2).
+    """
+    r, k1 = steady_state(params)
+    k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
+    gamma = np.sqrt(complex(k1 * k1 / 4.0 - k2))
+    t = np.asarray(elapsed, dtype=float)
+    if abs(gamma) * max(float(np.max(t, initial=0.0)), 1.0) < 1e-9:
+        shape = 1.0 - 0.5 * k1 * t
+    else:
+        shape = (np.cosh(gamma * t) - 0.5 * k1 * np.sinh(gamma * t) / gamma).real
+    return np.exp(-0.5 * k1 * t) * shape
+
+
+def pass_variance(since_seed: np.ndarray, since_clip: np.ndarray, dt: np.ndarray,
+                  params: KalmanParams) -> np.ndarray:
+    """
+    Return one pass's model angle variance (rad²) per sample (see the module docstring).
+
+    ``since_seed`` counts the samples since the pass was seeded (1 on the seed),
+    ``since_clip`` is the time (s) since it last saw a clipped gyro rate (inf if never),
+    ``dt`` the sample step (s).
+    """
+    r, k1 = steady_state(params)
+    per_sample = r / dt
+    n = np.maximum(since_seed, 1.0)
+    fitted = per_sample * 2.0 * (2.0 * n - 1.0) / (n * (n + 1.0))
+    clipped = np.isfinite(since_clip)
+    left = np.zeros(len(dt))
+    left[clipped] = per_sample[clipped] * recovery(since_clip[clipped], params) ** 2
+    return np.maximum(r * k1, fitted) + left
+
+
+def _since(event: np.ndarray, clock: np.ndarray) -> np.ndarray:
+    """Return the time (s) since the last True of ``event`` (0 on it, inf before any)."""
+    index = np.arange(len(event))
+    last = np.maximum.accumulate(np.where(event, index, -1))
+    return np.where(last >= 0, clock - clock[np.maximum(last, 0)], np.inf)
+
+
+def _counts(start: np.ndarray) -> np.ndarray:
+    """Return the number of samples (1 on a start) since the last True of ``start``."""
+    index = np.arange(len(start))
+    last = np.maximum.accumulate(np.where(start, index, -1))
+    return np.where(last >= 0, index - last + 1, np.inf).astype(float)
+
+
+def _window_mean(values: np.ndarray, weight: np.ndarray, half_width: int) -> np.ndarray:
+    """Return Σ values / Σ weight over the samples within ``half_width`` of each sample."""
+    def window_sum(x):
+        total = np.concatenate([[0.0], np.cumsum(x)])
+        index = np.arange(len(x))
+        high = np.minimum(index + half_width + 1, len(x))
+        low = np.maximum(index - half_width, 0)
+        return total[high] - total[low]
+    return window_sum(values) / np.maximum(window_sum(weight), np.finfo(float).tiny)
+
+
+def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
+           params: KalmanParams | None = None) -> Smoothed:
+    """
+    Return the smoothed tilt (rad) and its standard deviation (rad) of every sample.
+
+    ``t`` (N,) are the stamps (s), ``gyro`` (N, 3) the rates (rad/s), ``accel`` (N, 3) the
+    specific force (m/s²); ``params`` are the causal filter's parameters.
+    """
+    p = params if params is not None else KalmanParams()
+    t = np.asarray(t, dtype=float)
+    gyro = np.asarray(gyro, dtype=float)
+    accel = np.asarray(accel, dtype=float)
+    n = len(t)
+    forward = TiltKalman.batch(t, gyro, accel, p)
+    kept = np.flatnonzero(np.isfinite(forward))
+    backward = np.full(n, np.nan)
+    tilt = np.full(n, np.nan)
+    std = np.full(n, np.nan)
+    if len(kept) == 0:
+        return Smoothed(tilt, std, forward, backward)
+    tk = t[kept]
+    if p.sample_time > 0.0:
+        dt = np.full(len(kept), p.sample_time)
+        seed = np.zeros(len(kept), dtype=bool)
+    else:
+        dt = np.diff(tk, prepend=tk[0])
+        seed = dt > p.max_gap           # the forward pass restarted after a gap here
+        dt = np.where(seed, np.median(dt[1:]) if len(dt) > 1 else 1.0, dt)
+        dt[0] = dt[1] if len(dt) > 1 else 1.0
+    seed[0] = True
+    # backward: the step from kept sample k + 1 back to k turns with ω(k + 1)
+    last = np.append(seed[1:], True)    # the last sample of each stretch
+    rate = gyro[kept]
+    rate_back = np.where(last[:, None], rate, np.roll(rate, -1, axis=0))
+    reverse = slice(None, None, -1)
+    backward_kept = TiltKalman.batch(-tk[reverse], -rate_back[reverse], accel[kept][reverse],
+                                     replace(p, gyro_bias=-p.gyro_bias))[reverse]
+    backward[kept] = backward_kept
+    clipped_f = _clipped(rate, p)
+    clipped_b = _clipped(rate_back, p)
+    clock = np.cumsum(dt)
+    variance_f = pass_variance(_counts(seed), _since(clipped_f, clock), dt, p)
+    # the backward pass starts at the last sample of each stretch (or the first finite one
+    # before it: a pass that meets a gap skips the sample there)
+    finite_b = np.isfinite(backward_kept)
+    start_b = finite_b & ~np.append(finite_b[1:] & ~last[:-1], False)
+    variance_b = pass_variance(_counts(start_b[reverse])[reverse],
+                               _since(clipped_b[reverse], clock[-1] - clock[reverse])[reverse],
+                               dt, p)
+    both = finite_b
+    variance_b = np.where(both, variance_b, variance_f)   # a stand-in where there is none
+    disagreement = np.where(both, wrap_angle(backward_kept - forward[kept]), 0.0)
+    _, k1 = steady_state(p)
+    half_width = max(1, int(round(0.5 * CONSISTENCY_WINDOW / k1 / float(np.median(dt)))))
+    scale = _window_mean(disagreement ** 2, np.where(both, variance_f + variance_b, 0.0),
+                         half_width)
+    scale = np.where(_window_mean(both.astype(float), np.ones(len(kept)), half_width) > 0.0,
+                     np.maximum(scale, 1.0), 1.0)
+    weight_b = np.where(both, variance_f / (variance_f + variance_b), 0.0)
+    combined = scale * np.where(both, variance_f * variance_b / (variance_f + variance_b),
+                                variance_f)
+    tilt_kept = wrap_angle(forward[kept] + weight_b * disagreement)
+    _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, p)
+    tilt[kept] = tilt_kept
+    std[kept] = np.sqrt(combined)
+    return Smoothed(tilt, std, forward, backward)
+
+
+def _bridge(tilt: np.ndarray, variance: np.ndarray, clipped: np.ndarray, stretch: np.ndarray,
+            clock: np.ndarray, p: KalmanParams) -> None:
+    """
+    Replace the samples inside a clipped run by the Brownian bridge between its ends.
+
+    Inside a run of clipped rates (the steps into samples k and k + 1 both clipped) neither
+    pass knows the rotation; the angle is a random walk of rate variance F²·dt per step (F
+    the full scale, the filter's own model of a clipped step) tied to the smoothed angle
+    just before the run and just after it. Its conditional mean is the linear
+    interpolation in time, its variance (1 − λ)²·P₀ + λ²·P₁ + F²·dt·τ(T − τ)/T, λ = τ/T.
+    ``stretch`` numbers the gapless stretches (a bridge never spans a gap); the arrays
+    are modified in place.
+    """
+    inside = clipped & np.append(clipped[1:], False)
+    inside &= np.append(stretch[1:] == stretch[:-1], False)
+    if not inside.any():
+        return
+    index = np.arange(len(tilt))
+    before = np.maximum.accumulate(np.where(inside, -1, index))
+    after = np.minimum.accumulate(np.where(inside, len(tilt), index)[::-1])[::-1]
+    k = np.flatnonzero(inside & (before >= 0) & (after < len(tilt)))
+    k = k[stretch[before[k]] == stretch[after[k]]]
+    a, b = before[k], after[k]
+    span = clock[b] - clock[a]
+    lam = (clock[k] - clock[a]) / span
+    step = float(np.median(np.diff(clock))) if len(clock) > 1 else 0.0
+    rate_variance = p.gyro_full_scale ** 2 * step       # rad²/s
+    tilt[k] = wrap_angle(tilt[a] + lam * wrap_angle(tilt[b] - tilt[a]))
+    variance[k] = ((1.0 - lam) ** 2 * variance[a] + lam ** 2 * variance[b]
+                   + rate_variance * (clock[k] - clock[a]) * (clock[b] - clock[k]) / span)
+
+
+def _clipped(gyro: np.ndarray, p: KalmanParams) -> np.ndarray:
+    """Return True where a gyro axis reads at its full scale (Task 7), as the filter tests."""
+    if p.gyro_full_scale <= 0.0:
+        return np.zeros(len(gyro), dtype=bool)
+    return np.any(np.abs(gyro) >= p.gyro_full_scale * SATURATION_FRACTION, axis=1)
+
+
+def within_two_sigma(smoothed: Smoothed, truth: np.ndarray, mask: np.ndarray) -> float:
+    """Return the fraction of the samples in ``mask`` whose error lies within ±2σ (NaN if none)."""
+    error = np.abs(wrap_angle(smoothed.tilt - truth))
+    use = mask & np.isfinite(error) & np.isfinite(smoothed.std)
+    if not use.any():
+        return math.nan
+    return float(np.mean(error[use] <= 2.0 * smoothed.std[use]))

@@ -1,0 +1,147 @@
+"""Tests of the fixed-interval smoother: both passes, their weights, the bridge, robustness."""
+
+import math
+from pathlib import Path
+
+from minseg_tilt.core.estimators import wrap_angle
+from minseg_tilt.core.kalman import KalmanParams, TiltKalman
+from minseg_tilt.core.recordings import find_recordings, load_recording, score
+from minseg_tilt.core.recordings import rms_error_deg, score_mask
+from minseg_tilt.core.simulation import Hold, lab_session, Move, SensorModel, Session
+from minseg_tilt.core.simulation import simulate, still_session
+from minseg_tilt.core.smoother import recovery, smooth, steady_state, within_two_sigma
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data'
+MODEL = SensorModel()
+# the lab's calibration of the simulated MinSeg (Preparation 8, Task 11)
+CALIBRATED = KalmanParams(gyro_bias=MODEL.gyro_bias[0], accel_bias_y=MODEL.accel_offset[1],
+                          accel_bias_z=MODEL.accel_offset[2])
+
+
+def still_sim(rate=100.0, seconds=60.0, angle=-math.pi / 2):
+    return simulate(still_session(seconds, angle), rate,
+                    SensorModel(accel_offset_counts=(0.0, 0.0, 0.0)))
+
+
+def test_recovery_is_the_closed_loop_of_the_angle_and_bias_model():
+    params = KalmanParams()
+    r, k1 = steady_state(params)
+    k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
+    loop = np.array([[-k1, -1.0], [k2, 0.0]])
+    times = np.array([0.0, 0.5, 3.0, 10.0, 40.0])
+    expected = [(expm(loop * t) @ [1.0, 0.0])[0] for t in times]
+    np.testing.assert_allclose(recovery(times, params), expected, atol=1e-12)
+
+
+def test_smoothing_a_still_sensor_halves_the_forward_variance_and_covers_the_error():
+    sim = still_sim()
+    result = smooth(sim.t, sim.gyro, sim.accel, KalmanParams(gyro_bias=MODEL.gyro_bias[0]))
+    mask = score_mask(sim.t, sim.truth)
+    forward = rms_error_deg(result.forward, sim.truth, mask)
+    smoothed = rms_error_deg(result.tilt, sim.truth, mask)
+    # two passes with independent noise, equally weighted: variance / 2, RMS / √2
+    assert 0.45 < smoothed / forward < 0.85
+    assert within_two_sigma(result, sim.truth, mask) > 0.9
+
+
+def test_the_backward_pass_integrates_each_step_with_its_own_rate():
+    # +1 rad/s then −1 rad/s: a backward pass fed ω(k) for the step k+1 → k would sit
+    # (ω(k) − ω(end))·dt = 2·dt rad off over the first half; the gyro is trusted (noisy accel)
+    rate, n = 100.0, 400
+    t = np.arange(n) / rate
+    omega = np.where(t < 2.0, 1.0, -1.0)
+    angle = np.concatenate([[0.0], np.cumsum(omega[1:] / rate)])
+    gyro = np.column_stack([omega, np.zeros(n), np.zeros(n)])
+    accel = 9.80665 * np.column_stack([np.zeros(n), np.sin(angle), np.cos(angle)])
+    params = KalmanParams(accel_noise_density=5.0, gyro_full_scale=0.0,
+                          rest_gyro_threshold=0.0)
+    result = smooth(t, gyro, accel, params)
+    first_half = t < 1.9
+    error = wrap_angle(result.backward - angle)[first_half]
+    assert np.max(np.abs(error)) < 0.1 * 2.0 / rate
+
+
+def test_skipped_samples_are_nan_in_both_outputs_and_every_other_sample_is_estimated():
+    sim = still_sim(seconds=20.0)
+    t, gyro, accel = sim.t.copy(), sim.gyro.copy(), sim.accel.copy()
+    gyro[100, 1] = np.nan
+    accel[200] = np.inf
+    t[300] = t[299]           # duplicate stamp
+    t[400] = t[398]           # backwards stamp
+    result = smooth(t, gyro, accel, KalmanParams())
+    skipped = ~np.isfinite(TiltKalman.batch(t, gyro, accel, KalmanParams()))
+    np.testing.assert_array_equal(np.flatnonzero(skipped), [100, 200, 300, 400])
+    np.testing.assert_array_equal(np.isnan(result.tilt), skipped)
+    np.testing.assert_array_equal(np.isnan(result.std), skipped)
+    assert np.all(result.std[~skipped] > 0.0)
+    assert np.all(np.isfinite(result.backward[~skipped]))
+
+
+def test_a_gap_is_not_smoothed_across():
+    first, second = still_sim(seconds=10.0, angle=0.0), still_sim(seconds=10.0, angle=-1.0)
+    t = np.concatenate([first.t, second.t + 20.0])
+    gyro = np.concatenate([first.gyro, second.gyro])
+    accel = np.concatenate([first.accel, second.accel])
+    truth = np.concatenate([first.truth, second.truth])
+    result = smooth(t, gyro, accel, KalmanParams(gyro_bias=MODEL.gyro_bias[0]))
+    estimated = np.isfinite(result.tilt)
+    # each pass skips the sample that meets the gap and restarts after it; one pass is left
+    assert np.count_nonzero(~estimated) == 1
+    error = np.abs(wrap_angle(result.tilt - truth))[estimated]
+    assert np.max(error) < math.radians(1.0)
+    n = len(first.t)
+    assert np.all(np.isfinite(result.backward[:n - 1]))
+    assert np.isfinite(result.tilt[n - 1])   # the forward pass alone, with its variance
+
+
+def test_a_fixed_sample_time_ignores_the_stamps():
+    sim = still_sim(rate=25.0, seconds=20.0)
+    params = KalmanParams(sample_time=0.04)
+    good = smooth(sim.t, sim.gyro, sim.accel, params)
+    jittered = smooth(sim.t + np.random.default_rng(2).normal(0.0, 0.01, len(sim.t)),
+                      sim.gyro, sim.accel, params)
+    np.testing.assert_allclose(jittered.tilt, good.tilt, atol=1e-12)
+    np.testing.assert_allclose(jittered.std, good.std, atol=1e-12)
+
+
+def test_a_clipped_gyro_stretch_is_carried_by_the_pass_that_has_not_crossed_it():
+    sim = simulate(Session('clip', (Hold('flat', 8.0), Move('fast', 0.3, -1.5),
+                                    Hold('down', 8.0))), 100.0, MODEL)
+    result = smooth(sim.t, sim.gyro, sim.accel, CALIBRATED)
+    assert np.any(np.abs(sim.gyro[:, 0]) >= 0.99 * CALIBRATED.gyro_full_scale)
+    after = (sim.t > 8.4) & (sim.t < 12.0)
+    forward = rms_error_deg(result.forward, sim.truth, after)
+    assert forward > 2.0
+    assert rms_error_deg(result.tilt, sim.truth, after) < 0.2 * forward
+    mask = score_mask(sim.t, sim.truth)
+    assert (rms_error_deg(result.tilt, sim.truth, mask)
+            < 0.5 * rms_error_deg(result.forward, sim.truth, mask))
+
+
+def test_the_lab_session_is_smoothed_better_than_the_causal_filter():
+    sim = simulate(lab_session(), 100.0)
+    result = smooth(sim.t, sim.gyro, sim.accel, CALIBRATED)
+    mask = score_mask(sim.t, sim.truth)
+    assert (rms_error_deg(result.tilt, sim.truth, mask)
+            < 0.5 * rms_error_deg(result.forward, sim.truth, mask))
+
+
+def test_empty_and_unusable_input_give_nan_without_an_error():
+    empty = smooth(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+    assert empty.tilt.shape == (0,) and empty.std.shape == (0,)
+    nothing = smooth(np.arange(5.0), np.full((5, 3), np.nan), np.ones((5, 3)))
+    assert np.all(np.isnan(nothing.tilt)) and np.all(np.isnan(nothing.std))
+    one = smooth(np.zeros(1), np.zeros((1, 3)), np.array([[0.0, 0.0, 9.8]]))
+    assert one.tilt[0] == pytest.approx(0.0) and one.std[0] > 0.0
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason='needs ../shared/data')
+def test_on_every_shared_recording_the_smoother_beats_its_forward_pass():
+    params = KalmanParams(gyro_full_scale=0.0)   # foreign IMUs: no MinSeg clipping level
+    for path in find_recordings(DATA):
+        rec = load_recording(path)
+        result = smooth(rec.t, rec.gyro, rec.accel, params)
+        assert score(rec, result.tilt) < score(rec, result.forward), rec.name
