@@ -5,8 +5,10 @@ Reads ``imu/data_raw``, ``tilt/truth`` and the recorded ``tilt/*`` estimates fro
 (mcap or sqlite3, via ``rosbags``), or a CSV in the column format of the shared data README
 (``--csv``), and reports with :mod:`minseg_tilt.core.analysis`: gyro bias and noise over the
 still parts, time to drift 1°, accelerometer offsets, each estimator's RMS error against the
-truth, recorded against replayed estimates, and an alpha sweep. Plots and an aligned CSV go
-to ``--out``; ``--json`` prints the report as one JSON object.
+truth and against the offline smoother's tilt (the smoothed reference, the only score a bag
+without truth has, labelled so everywhere), recorded against replayed estimates, and an
+alpha sweep. Plots and an aligned CSV go to ``--out``; ``--json`` prints the report as one
+JSON object.
 """
 
 import argparse
@@ -18,7 +20,7 @@ import sys
 
 from minseg_tilt.core.analysis import (Analysis, analyze, ESTIMATORS, make_params,
                                        params_from_ros_yaml, published_on_samples,
-                                       SessionData)
+                                       REFERENCE_LABEL, SessionData)
 from minseg_tilt.core.recordings import (ACCEL_COLUMNS, GYRO_COLUMNS, load_recording,
                                          MOVEMENT_COLUMN, PITCH_COLUMN, TRUTH_COLUMN,
                                          wrapped_error)
@@ -238,14 +240,34 @@ def measurement_rows(result: Analysis, gyro_scale: float, accel_scale: float) ->
                         still.accel_noise[k] * accel_scale, 'Task 3'))
     tasks = {'gyro': 'Tasks 5, 6', 'accel': 'Tasks 6, 8', 'complementary': 'Task 10',
              'kalman': 'beyond the lab'}
-    for name, value in result.rms_deg.items():
-        rows.append(Row(f'RMS error {name} (replayed)', value, 'deg', None, tasks[name]))
-    for name, value in result.recorded_rms_deg.items():
-        rows.append(Row(f'RMS error {name} (recorded)', value, 'deg', None, tasks.get(name, '')))
+    reference = result.reference
+    if result.has_truth:
+        for name, value in result.rms_deg.items():
+            rows.append(Row(f'RMS error {name} (replayed)', value, 'deg', None, tasks[name]))
+        for name, value in result.recorded_rms_deg.items():
+            rows.append(Row(f'RMS error {name} (recorded)', value, 'deg', None,
+                            tasks.get(name, '')))
+        rows += [Row('RMS error smoothed (offline)', reference.rms_deg, 'deg', None,
+                     'the reference against the truth'),
+                 Row('smoothed error within +-2 sigma', reference.within_two_sigma, '', None,
+                     'about 0.95 when sigma is honest')]
+    rows.append(Row('smoothed reference RMS sigma', reference.rms_std_deg, 'deg', None,
+                    'how far to trust the reference'))
+    for name, value in result.reference_rms_deg.items():
+        rows.append(Row(f'RMS error {name} vs smoothed ref', value, 'deg', None,
+                        f'{tasks[name]}; not a measured truth'))
     for point in result.sweep:
-        rows.append(Row(f'RMS error complementary, alpha {point.alpha:g}', point.rms_deg, 'deg',
-                        None, f'Task 10, tau {point.time_constant:.3g} s'))
+        tau = f'Task 10, tau {point.time_constant:.3g} s'
+        if result.has_truth:
+            rows.append(Row(f'RMS error complementary, alpha {point.alpha:g}', point.rms_deg,
+                            'deg', None, tau))
+        rows.append(Row(f'RMS error compl., alpha {point.alpha:g} vs smoothed ref',
+                        point.reference_rms_deg, 'deg', None, f'{tau}; not a measured truth'))
     return rows
+
+
+def _against(result: Analysis) -> str:
+    return 'against the truth' if result.has_truth else REFERENCE_LABEL
 
 
 def _format(value: float | None, width: int = 12) -> str:
@@ -267,8 +289,10 @@ def table_text(result: Analysis, rows: list[Row], params_from: str) -> str:
         counts = f'{row.counts:>10.1f}' if row.counts is not None and math.isfinite(
             row.counts) else ' ' * 10
         lines.append(f'{row.quantity:<52}{_format(row.value)} {row.unit:<7}{counts}  {row.lab}')
-    if not np.isfinite(data.truth).any():
-        lines.append('no reference angle (tilt/truth or truth_roll_rad): no RMS errors')
+    if not result.has_truth:
+        lines.append('no measured truth (tilt/truth or truth_roll_rad): RMS errors are '
+                     f'{REFERENCE_LABEL} (the offline smoother with the Kalman parameters; '
+                     f'its own RMS sigma {result.reference.rms_std_deg:.3g} deg)')
     for name, a in result.agreements.items():
         verdict = 'match' if a.matches else 'DIFFER'
         late = f', node started {a.late} samples late' if a.late else ''
@@ -282,8 +306,8 @@ def table_text(result: Analysis, rows: list[Row], params_from: str) -> str:
                      'start or ~/reset the estimators before recording')
     best = result.best
     if best is not None:
-        lines.append(f'best alpha: {best.alpha:g} ({best.rms_deg:.3f} deg RMS, '
-                     f'tau {best.time_constant:.3g} s)')
+        lines.append(f'best alpha: {best.alpha:g} ({best.score_deg:.3f} deg RMS '
+                     f'{_against(result)}, tau {best.time_constant:.3g} s)')
     return '\n'.join(lines)
 
 
@@ -301,6 +325,14 @@ def report_dict(result: Analysis, rows: list[Row], params_from: str, outputs: di
                           'unit': r.unit, 'counts': _finite_or_none(r.counts), 'lab': r.lab}
                          for r in rows],
         'rms_error_deg': {k: _finite_or_none(v) for k, v in result.rms_deg.items()},
+        'smoothed_reference': {
+            'label': REFERENCE_LABEL,
+            'rms_sigma_deg': _finite_or_none(result.reference.rms_std_deg),
+            'rms_error_deg': _finite_or_none(result.reference.rms_deg),
+            'within_two_sigma': _finite_or_none(result.reference.within_two_sigma),
+            'samples_scored': int(result.reference.mask.sum())},
+        'rms_error_vs_smoothed_reference_deg': {
+            k: _finite_or_none(v) for k, v in result.reference_rms_deg.items()},
         'recorded_rms_error_deg': {k: _finite_or_none(v)
                                    for k, v in result.recorded_rms_deg.items()},
         'recorded_vs_replayed': {
@@ -309,9 +341,12 @@ def report_dict(result: Analysis, rows: list[Row], params_from: str, outputs: di
                    'matches': a.matches, 'late_samples': a.late}
             for name, a in result.agreements.items()},
         'alpha_sweep': [{'alpha': p.alpha, 'rms_error_deg': _finite_or_none(p.rms_deg),
+                         'rms_error_vs_smoothed_reference_deg': _finite_or_none(
+                             p.reference_rms_deg),
                          'time_constant_s': _finite_or_none(p.time_constant)}
                         for p in result.sweep],
         'best_alpha': result.best.alpha if result.best is not None else None,
+        'best_alpha_scored': _against(result),
         'outputs': outputs,
     }
 
@@ -327,6 +362,8 @@ def write_aligned_csv(result: Analysis, path: pathlib.Path) -> None:
         columns[f'{name}_rad'] = values
         if name in data.recorded:
             columns[f'recorded_{name}_rad'] = published_on_samples(data.recorded[name], values)
+    columns['smoothed_rad'] = result.reference.smoothed.tilt
+    columns['smoothed_std_rad'] = result.reference.smoothed.std
     columns['still'] = result.still.mask.astype(float)
     table = np.column_stack(list(columns.values()))
     np.savetxt(path, table, delimiter=',', header=','.join(columns), comments='', fmt='%.17g')
@@ -339,13 +376,15 @@ def write_plots(result: Analysis, folder: pathlib.Path) -> list[pathlib.Path]:
     from matplotlib import pyplot
     data = result.data
     t = data.t - data.t[0]
-    has_truth = bool(np.isfinite(data.truth).any())
+    smoothed = result.reference.smoothed
     paths = []
     figure, axes = pyplot.subplots(figsize=(11, 5))
-    if has_truth:
+    if result.has_truth:
         axes.plot(t, np.degrees(data.truth), 'k', linewidth=2.0, label='truth')
     for name, values in result.estimates.items():
         axes.plot(t, np.degrees(values), linewidth=0.9, label=name)
+    axes.plot(t, np.degrees(smoothed.tilt), color='0.3', linestyle='--', linewidth=1.2,
+              label='smoothed (offline)')
     for a, b in result.still.segments:
         axes.axvspan(t[a], t[b - 1], color='0.9', zorder=0)
     axes.set(xlabel='time (s)', ylabel='tilt (deg)',
@@ -355,26 +394,41 @@ def write_plots(result: Analysis, folder: pathlib.Path) -> list[pathlib.Path]:
     paths.append(folder / 'estimates.png')
     figure.savefig(paths[-1], dpi=100)
     pyplot.close(figure)
-    if has_truth:
-        figure, axes = pyplot.subplots(figsize=(11, 5))
-        for name, values in result.estimates.items():
-            axes.plot(t, np.degrees(wrapped_error(values, data.truth)), linewidth=0.9,
-                      label=f'{name} ({result.rms_deg[name]:.2f} deg RMS)')
-        axes.set(xlabel='time (s)', ylabel='error (deg)', title='Estimate minus truth')
-        axes.legend(loc='best')
-        axes.grid(True, alpha=0.3)
-        paths.append(folder / 'errors.png')
-        figure.savefig(paths[-1], dpi=100)
-        pyplot.close(figure)
+    figure, axes = pyplot.subplots(figsize=(11, 5))
+    if result.has_truth:
+        reference, scores = data.truth, result.rms_deg
+        axes.plot(t, np.degrees(wrapped_error(smoothed.tilt, data.truth)), color='0.3',
+                  linestyle='--', linewidth=1.2,
+                  label=f'smoothed ({result.reference.rms_deg:.2f} deg RMS)')
+        title, against = 'Estimate minus truth', 'RMS'
+    else:
+        reference, scores = smoothed.tilt, result.reference_rms_deg
+        title = 'Estimate minus the smoothed reference (not a measured truth)'
+        against = 'RMS against the smoothed reference'
+    band = 2.0 * np.degrees(smoothed.std)
+    axes.fill_between(t, -band, band, color='0.85', zorder=0,
+                      label='smoothed reference +-2 sigma')
+    for name, values in result.estimates.items():
+        axes.plot(t, np.degrees(wrapped_error(values, reference)), linewidth=0.9,
+                  label=f'{name} ({scores[name]:.2f} deg {against})')
+    axes.set(xlabel='time (s)', ylabel='error (deg)', title=title)
+    axes.legend(loc='best')
+    axes.grid(True, alpha=0.3)
+    paths.append(folder / 'errors.png')
+    figure.savefig(paths[-1], dpi=100)
+    pyplot.close(figure)
     if result.sweep:
         figure, axes = pyplot.subplots(figsize=(7, 4.5))
         alphas = [p.alpha for p in result.sweep]
-        axes.plot(alphas, [p.rms_deg for p in result.sweep], 'o-')
+        if result.has_truth:
+            axes.plot(alphas, [p.rms_deg for p in result.sweep], 'o-', label='against the truth')
+        axes.plot(alphas, [p.reference_rms_deg for p in result.sweep], 's--',
+                  label=REFERENCE_LABEL)
         best = result.best
         if best is not None:
-            axes.plot([best.alpha], [best.rms_deg], 'r*', markersize=14,
+            axes.plot([best.alpha], [best.score_deg], 'r*', markersize=14,
                       label=f'best alpha {best.alpha:g}')
-            axes.legend(loc='best')
+        axes.legend(loc='best')
         axes.set(xlabel='alpha', ylabel='RMS error (deg)',
                  title='Complementary filter: alpha sweep (Task 10)')
         axes.grid(True, alpha=0.3)

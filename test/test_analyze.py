@@ -1,5 +1,6 @@
 """``analyze``: the lab's measurements from bags and CSVs, replay = live, clear input errors."""
 
+import dataclasses
 import json
 import math
 import pathlib
@@ -7,7 +8,8 @@ import pathlib
 from live_session import ALPHA, GYRO_BIAS, record_live_session
 from matplotlib import image
 from minseg_tilt.analyze import align_by_order, main, parse_arguments, run
-from minseg_tilt.core.analysis import analyze, ESTIMATORS, make_params, SessionData
+from minseg_tilt.core.analysis import (analyze, ESTIMATORS, make_params, REFERENCE_LABEL,
+                                       SessionData)
 from minseg_tilt.core.estimators import EstimatorParams
 from minseg_tilt.core.recordings import load_recording, score
 from minseg_tilt.core.simulation import lab_session, SensorModel, simulate
@@ -47,14 +49,16 @@ def write_bag(path: pathlib.Path, storage: str, data: SessionData, topics=('imu'
     bag = BagWriter(path, storage)
     if 'imu' in topics:
         bag.add_topic('/imu/data_raw', 'sensor_msgs/msg/Imu')
-    bag.add_topic('/tilt/truth', 'std_msgs/msg/Float64')
+    if 'truth' in topics:
+        bag.add_topic('/tilt/truth', 'std_msgs/msg/Float64')
     for k, t in enumerate(data.t):
         stamp_ns = int((start + t) * 1e9)
         if 'imu' in topics:
             bag.write('/imu/data_raw', stamp_ns, serialize_message(
                 imu_message(start + t, data.gyro[k], data.accel[k])))
-        bag.write('/tilt/truth', stamp_ns + 20_000, serialize_message(
-            Float64(data=float(data.truth[k]))))
+        if 'truth' in topics:
+            bag.write('/tilt/truth', stamp_ns + 20_000, serialize_message(
+                Float64(data=float(data.truth[k]))))
     bag.close()
 
 
@@ -266,3 +270,84 @@ def test_a_csv_is_scored_by_the_recording_convention_movement_and_pitch(tmp_path
         score(recording, estimate), rel=1e-12)
     assert score(recording, estimate) != pytest.approx(
         analyze(data, {'accel': EstimatorParams()}).rms_deg['accel'], rel=1e-3)
+
+
+def calibrated_params() -> dict:
+    """Return every estimator's parameters with the lab's calibration of the simulated board."""
+    calibration = {'gyro_bias': MODEL.gyro_bias[0], 'accel_bias_y': MODEL.accel_offset[1],
+                   'accel_bias_z': MODEL.accel_offset[2]}
+    return {name: make_params(name, calibration) for name in ESTIMATORS}
+
+
+def test_without_truth_the_lab_estimators_rank_as_against_the_truth_and_score_within_20_percent():
+    data = lab_data()
+    params = calibrated_params()
+    with_truth = analyze(data, params)
+    blind = analyze(dataclasses.replace(data, truth=np.full(len(data.t), np.nan)), params)
+    assert not blind.has_truth and with_truth.has_truth
+    lab = ('gyro', 'accel', 'complementary')
+    assert (sorted(lab, key=blind.reference_rms_deg.get)
+            == sorted(lab, key=with_truth.rms_deg.get))
+    for name in lab:
+        assert blind.reference_rms_deg[name] == pytest.approx(with_truth.rms_deg[name],
+                                                              rel=0.2), name
+    # the reference is the same with or without a truth, and beats the causal filter
+    np.testing.assert_array_equal(blind.reference.smoothed.tilt,
+                                  with_truth.reference.smoothed.tilt)
+    assert with_truth.reference.rms_deg < with_truth.rms_deg['kalman']
+    assert 0.8 < with_truth.reference.within_two_sigma <= 1.0
+
+
+def test_a_bag_without_truth_is_scored_against_the_smoothed_reference_and_says_so(tmp_path):
+    data = lab_data(30.0)
+    write_bag(tmp_path / 'bag', 'mcap', data, topics=('imu',))
+    out = tmp_path / 'out'
+    code, text = analyse(str(tmp_path / 'bag'), '--out', str(out), '--json',
+                         '--alpha', '0.5,0.9,0.98')
+    assert code == 0
+    report = json.loads(text)
+    reference = report['smoothed_reference']
+    assert reference['label'] == REFERENCE_LABEL
+    assert 0.0 < reference['rms_sigma_deg'] < 5.0
+    assert reference['rms_error_deg'] is None and reference['within_two_sigma'] is None
+    assert all(v is None for v in report['rms_error_deg'].values())
+    against = report['rms_error_vs_smoothed_reference_deg']
+    assert set(against) == set(ESTIMATORS)
+    assert all(math.isfinite(v) and v > 0.0 for v in against.values())
+    sweep = report['alpha_sweep']
+    assert [p['alpha'] for p in sweep] == [0.5, 0.9, 0.98]
+    assert all(p['rms_error_deg'] is None for p in sweep)
+    scores = [p['rms_error_vs_smoothed_reference_deg'] for p in sweep]
+    assert report['best_alpha'] == sweep[scores.index(min(scores))]['alpha']
+    assert report['best_alpha_scored'] == REFERENCE_LABEL
+    rows = {row['quantity']: row for row in report['measurements']}
+    assert rows['RMS error complementary vs smoothed ref']['lab'].endswith(
+        'not a measured truth')
+    assert rows['smoothed reference RMS sigma']['value'] == reference['rms_sigma_deg']
+    for plot in report['outputs']['plots']:
+        assert_real_png(pathlib.Path(plot))
+    aligned = load_recording(out / 'aligned.csv')
+    assert np.all(np.isfinite(aligned.columns['smoothed_rad']))
+    assert np.all(aligned.columns['smoothed_std_rad'] > 0.0)
+    code, text = analyse(str(tmp_path / 'bag'), '--out', str(out), '--no-plots',
+                         '--alpha', '0.9,0.98')
+    assert f'RMS errors are {REFERENCE_LABEL}' in text
+    assert 'RMS error kalman vs smoothed ref' in text
+    assert f'deg RMS {REFERENCE_LABEL}' in text.splitlines()[-2]   # the best alpha
+
+
+def test_with_truth_both_scores_are_reported(tmp_path):
+    data = lab_data(20.0)
+    write_bag(tmp_path / 'bag', 'sqlite3', data)
+    code, text = analyse(str(tmp_path / 'bag'), '--out', str(tmp_path / 'out'), '--json',
+                         '--no-plots', '--alpha', '0.9')
+    report = json.loads(text)
+    assert all(math.isfinite(v) for v in report['rms_error_deg'].values())
+    assert all(math.isfinite(v)
+               for v in report['rms_error_vs_smoothed_reference_deg'].values())
+    assert report['smoothed_reference']['rms_error_deg'] > 0.0
+    assert 0.0 <= report['smoothed_reference']['within_two_sigma'] <= 1.0
+    assert report['best_alpha_scored'] == 'against the truth'
+    point = report['alpha_sweep'][0]
+    assert point['rms_error_deg'] is not None
+    assert point['rms_error_vs_smoothed_reference_deg'] is not None

@@ -8,6 +8,12 @@ bias and noise (lab Tasks 2 and 3), the time the uncompensated gyro angle takes 
 samples through each estimator's ``batch`` (the numbers the nodes publish), compares them
 with recorded estimates, scores each against a reference angle (Tasks 6, 8, 10) and sweeps
 the complementary filter's alpha, naming the best.
+
+The reference is the measured truth where the session has one. Every session also gets the
+offline smoother's tilt (:mod:`minseg_tilt.core.smoother`, with the Kalman filter's
+parameters) and each estimator is scored against it too: on a bag from the board, which has
+no truth, that is the only score there is, an RMS difference from the smoothed reference,
+not a measured truth, given beside the reference's own RMS standard deviation.
 """
 
 from dataclasses import dataclass, field, fields, replace
@@ -19,6 +25,7 @@ from minseg_tilt.core.estimators import (AccelTilt, ComplementaryFilter, Estimat
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman
 from minseg_tilt.core.recordings import rms_error_deg, score_mask
 from minseg_tilt.core.scaling import STANDARD_GRAVITY
+from minseg_tilt.core.smoother import smooth, Smoothed, within_two_sigma
 import numpy as np
 
 # estimate name (tilt/<name>) -> (estimator class, parameter class, node name)
@@ -31,6 +38,7 @@ ESTIMATORS = {
 FLAT_TILT = math.radians(10.0)   # rad; a still part flatter than this gives the offsets
 DRIFT_ANGLE = math.radians(1.0)  # rad, Task 5's figure of merit
 MATCH_TOLERANCE = 1e-9           # rad; replayed and recorded estimates agree within this
+REFERENCE_LABEL = 'against the smoothed reference, not a measured truth'
 
 
 @dataclass
@@ -233,31 +241,77 @@ def published_on_samples(recorded: np.ndarray, replayed: np.ndarray) -> np.ndarr
 
 @dataclass(frozen=True)
 class SweepPoint:
-    """One alpha of the sweep: the RMS error (°) and the time constant (s)."""
+    """One alpha of the sweep: RMS errors (°) against the truth and the reference, τ (s)."""
 
     alpha: float
-    rms_deg: float
+    rms_deg: float              # against the truth, NaN without one
     time_constant: float
+    reference_rms_deg: float = math.nan   # against the smoothed reference
+
+    @property
+    def score_deg(self) -> float:
+        """Return the RMS error the sweep is ranked by: the truth's, else the reference's."""
+        return self.rms_deg if math.isfinite(self.rms_deg) else self.reference_rms_deg
 
 
 def alpha_sweep(data: SessionData, params: EstimatorParams, alphas: list[float],
-                mask: np.ndarray) -> list[SweepPoint]:
-    """Return the complementary filter's RMS error against the truth for each alpha."""
+                mask: np.ndarray, reference: np.ndarray | None = None,
+                reference_mask: np.ndarray | None = None) -> list[SweepPoint]:
+    """
+    Return the complementary filter's RMS error for each alpha.
+
+    Against the truth over ``mask`` and, given a ``reference`` angle (rad), against it over
+    ``reference_mask``.
+    """
     dt = float(np.median(np.diff(data.t))) if len(data.t) > 1 else math.nan
     sample_time = params.sample_time or dt
     points = []
     for alpha in alphas:
         estimate = ComplementaryFilter.batch(data.t, data.gyro, data.accel,
                                              replace(params, alpha=alpha))
+        against_reference = (rms_error_deg(estimate, reference, reference_mask)
+                             if reference is not None else math.nan)
         points.append(SweepPoint(alpha, rms_error_deg(estimate, data.truth, mask),
-                                 time_constant(alpha, sample_time)))
+                                 time_constant(alpha, sample_time), against_reference))
     return points
 
 
 def best_alpha(points: list[SweepPoint]) -> SweepPoint | None:
-    """Return the sweep point with the smallest finite RMS error, or None."""
-    finite = [p for p in points if math.isfinite(p.rms_deg)]
-    return min(finite, key=lambda p: p.rms_deg) if finite else None
+    """Return the sweep point with the smallest finite score_deg, or None."""
+    finite = [p for p in points if math.isfinite(p.score_deg)]
+    return min(finite, key=lambda p: p.score_deg) if finite else None
+
+
+@dataclass(frozen=True)
+class Reference:
+    """
+    The smoothed tilt as a reference: the estimate, where it is scored, how far to trust it.
+
+    ``rms_std_deg`` is the RMS of its standard deviation over the samples scored against
+    it; with a truth, ``rms_deg`` is its own RMS error and ``within_two_sigma`` the fraction
+    of samples whose error lies within ±2σ (about 0.95 when σ is honest).
+    """
+
+    smoothed: Smoothed
+    mask: np.ndarray
+    rms_std_deg: float
+    rms_deg: float = math.nan
+    within_two_sigma: float = math.nan
+
+
+def smoothed_reference(data: SessionData, params: KalmanParams, scored: np.ndarray
+                       ) -> Reference:
+    """Return the smoother's tilt of the session and its figures (see Reference)."""
+    smoothed = smooth(data.t, data.gyro, data.accel, params)
+    if not len(data.t):
+        return Reference(smoothed, np.zeros(0, dtype=bool), math.nan)
+    mask = score_mask(data.t, smoothed.tilt, data.pitch, data.movement)
+    rms_std = (math.degrees(math.sqrt(float(np.mean(smoothed.std[mask] ** 2))))
+               if mask.any() else math.nan)
+    if not scored.any():
+        return Reference(smoothed, mask, rms_std)
+    return Reference(smoothed, mask, rms_std, rms_error_deg(smoothed.tilt, data.truth, scored),
+                     within_two_sigma(smoothed, data.truth, scored))
 
 
 @dataclass
@@ -275,6 +329,13 @@ class Analysis:
     recorded_rms_deg: dict[str, float]         # recorded estimates against the truth
     sweep: list[SweepPoint]
     scored: np.ndarray                         # mask of the samples scored
+    reference: Reference                       # the smoothed tilt
+    reference_rms_deg: dict[str, float]        # replayed estimates against the reference
+
+    @property
+    def has_truth(self) -> bool:
+        """Return True when some sample is scored against a measured truth."""
+        return bool(self.scored.any())
 
     @property
     def best(self) -> SweepPoint | None:
@@ -300,10 +361,15 @@ def analyze(data: SessionData, params: dict[str, EstimatorParams | KalmanParams]
             recorded_rms[name] = rms_error_deg(on_samples, data.truth, scored & np.isfinite(
                 on_samples))
     rms = {name: rms_error_deg(values, data.truth, scored) for name, values in estimates.items()}
+    reference = smoothed_reference(data, params.get('kalman', KalmanParams()), scored)
+    tilt, within = reference.smoothed.tilt, reference.mask
+    against_reference = {name: rms_error_deg(values, tilt, within)
+                         for name, values in estimates.items()}
     base = params.get('complementary', EstimatorParams())
+    sweep = alpha_sweep(data, base, list(alphas), scored, tilt, within) if alphas else []
     return Analysis(
         data=data, params=params, still=still, offsets=flat_offsets(data.accel, still),
         drift=drift(data.t, data.gyro, still, params.get('gyro', EstimatorParams()).gyro_bias),
         estimates=estimates, agreements=agreements, rms_deg=rms,
-        recorded_rms_deg=recorded_rms,
-        sweep=alpha_sweep(data, base, list(alphas), scored) if alphas else [], scored=scored)
+        recorded_rms_deg=recorded_rms, sweep=sweep, scored=scored, reference=reference,
+        reference_rms_deg=against_reference)
