@@ -30,6 +30,7 @@ from minseg_tilt.core.scaling import STANDARD_GRAVITY  # noqa: E402
 from minseg_tilt.core.simulation import lab_session, SensorModel  # noqa: E402
 from minseg_tilt.core.simulation import simulate, still_session  # noqa: E402
 import numpy as np  # noqa: E402
+from offline import offline_report  # noqa: E402
 from peers import PEERS  # noqa: E402
 import yaml  # noqa: E402
 
@@ -202,17 +203,22 @@ def main(argv: list[str] | None = None) -> int:
         f'{scores[lab]["kalman"]:.4f} deg.\n')
     print(table)
     print(summary)
+    def kalman_params(rec):  # as estimators() gives the causal kalman row
+        foreign = {} if rec.name.startswith(SIM_PREFIX) else dict.fromkeys(MINSEG_ONLY, 0.0)
+        return KalmanParams(**_fields(KalmanParams, {**config['kalman_estimator'], **foreign}))
+    offline_text, offline = offline_report(real + sims, real_names, scores, kalman_params)
+    print(offline_text)
     peers = list(PEERS)
     worst_margin = {rec: scores[rec]['kalman'] - min(scores[rec][p] for p in peers)
                     for rec in real_names}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / 'accuracy.md').write_text(table + '\n' + summary)
+    (args.out / 'accuracy.md').write_text(table + '\n' + summary + '\n' + offline_text)
     (args.out / 'accuracy.json').write_text(json.dumps({
         'rms_deg': scores, 'samples_per_s': throughput,
         'median_real_deg': {n: float(np.median([scores[r][n] for r in real_names]))
                             for n in throughput},
         'optimal_bound_deg': bound, 'sim_rate_hz': args.sim_rate,
-        'kalman_minus_best_peer_deg': worst_margin}, indent=2))
+        'kalman_minus_best_peer_deg': worst_margin, 'offline': offline}, indent=2))
     worst = max(real_names, key=lambda name: scores[name]['kalman'])
     rec = next(r for r in real if r.name == worst)
     plot_worst(rec, estimates[worst], args.out / 'accuracy_worst.png')
