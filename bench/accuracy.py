@@ -203,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         f'{scores[lab]["kalman"]:.4f} deg.\n')
     print(table)
     print(summary)
+
     def kalman_params(rec):  # as estimators() gives the causal kalman row
         foreign = {} if rec.name.startswith(SIM_PREFIX) else dict.fromkeys(MINSEG_ONLY, 0.0)
         return KalmanParams(**_fields(KalmanParams, {**config['kalman_estimator'], **foreign}))

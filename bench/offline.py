@@ -1,6 +1,5 @@
 """
-Offline estimators: the fixed-interval smoother and VQF's offline mode, kept apart from the
-causal filters.
+Offline estimators, kept apart from the causal filters: the smoother and offlineVQF.
 
 ``bench/accuracy.py`` calls :func:`offline_report` for its offline rows: on every recording
 the smoother (:func:`minseg_tilt.core.smoother.smooth` with the causal Kalman filter's
