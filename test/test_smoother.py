@@ -9,7 +9,8 @@ from minseg_tilt.core.recordings import find_recordings, load_recording, score
 from minseg_tilt.core.recordings import rms_error_deg, score_mask
 from minseg_tilt.core.simulation import Hold, lab_session, Move, SensorModel, Session
 from minseg_tilt.core.simulation import simulate, still_session
-from minseg_tilt.core.smoother import recovery, smooth, steady_state, within_two_sigma
+from minseg_tilt.core.smoother import loop_variance, recovery, smooth, steady_state
+from minseg_tilt.core.smoother import within_two_sigma
 import numpy as np
 import pytest
 from scipy.linalg import expm
@@ -34,6 +35,16 @@ def test_recovery_is_the_closed_loop_of_the_angle_and_bias_model():
     times = np.array([0.0, 0.5, 3.0, 10.0, 40.0])
     expected = [(expm(loop * t) @ [1.0, 0.0])[0] for t in times]
     np.testing.assert_allclose(recovery(times, params), expected, atol=1e-12)
+
+
+def test_the_loop_variance_of_the_datasheet_noise_is_the_optimal_filters_own():
+    params = KalmanParams()
+    r, k1 = steady_state(params)
+    assert loop_variance(r, params) == pytest.approx(r * k1, rel=1e-12)
+    # more accelerometer noise than the gains were made for: more variance, linearly
+    k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
+    assert loop_variance(4.0 * r, params) - loop_variance(r, params) == pytest.approx(
+        3.0 * r * (k1 * k1 + k2) / (2.0 * k1), rel=1e-9)
 
 
 def test_smoothing_a_still_sensor_halves_the_forward_variance_and_covers_the_error():

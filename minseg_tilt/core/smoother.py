@@ -37,8 +37,13 @@ the data by covariance matching on the one quantity whose variance the model pre
 without a truth, the disagreement d = wrap(θ_b − θ_f), of variance P_f + P_b: the model's
 variances are scaled by c = ⟨d²⟩/⟨P_f + P_b⟩ averaged over CONSISTENCY_WINDOW filter time
 constants 1/k₁ about each sample, and never below the datasheet (c ≥ 1). An error the two
-passes share (a sustained acceleration both see the same way, a wrong accelerometer offset)
-does not show in d and is not in the standard deviation.
+passes share does not show in d: the accelerometer's disturbance (motion, taps, vibration)
+both see around the sample. For it the variance gets the model's own smoothed variance for
+white accelerometer noise of the power the data show, the residual ε = θ_a − θ (θ_a =
+atan2(a_y, a_z) less the offsets) averaged over the same window, r' = ⟨ε²⟩·dt (rad²·s): half
+the loop's Lyapunov variance (:func:`loop_variance`). Where the disturbance is white it is
+counted twice (σ is then conservative); a wrong accelerometer offset, a scale error or a
+timing error of the reference is in neither term.
 
 Both passes see exactly the samples the forward filter keeps (finite, non-zero
 acceleration, a usable stamp: :mod:`minseg_tilt.core.timing`), so gaps, non-positive steps
@@ -110,6 +115,21 @@ def pass_variance(since_seed: np.ndarray, since_clip: np.ndarray, dt: np.ndarray
     left = np.zeros(len(dt))
     left[clipped] = per_sample[clipped] * recovery(since_clip[clipped], params) ** 2
     return np.maximum(r * k1, fitted) + left
+
+
+def loop_variance(noise: np.ndarray, params: KalmanParams) -> np.ndarray:
+    """
+    Return one pass's angle variance (rad²) with accelerometer noise of PSD ``noise`` (rad²·s).
+
+    The Lyapunov solution of the steady-state loop (gains k₁, k₂ of the datasheet figures)
+    driven by gyro noise q_g, bias walk q_b and white accelerometer noise r':
+    P = ((k₁² + k₂)·r' + q_g + q_b/k₂)/(2k₁), which is r·k₁ for r' = r (the optimal filter).
+    """
+    r, k1 = steady_state(params)
+    k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
+    q_g, q_b = params.gyro_noise_density ** 2, params.gyro_bias_walk ** 2
+    bias = q_b / k2 if k2 > 0.0 else 0.0
+    return ((k1 * k1 + k2) * np.asarray(noise, dtype=float) + q_g + bias) / (2.0 * k1)
 
 
 def _since(event: np.ndarray, clock: np.ndarray) -> np.ndarray:
@@ -200,6 +220,12 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
                                 variance_f)
     tilt_kept = wrap_angle(forward[kept] + weight_b * disagreement)
     _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, p)
+    # the accelerometer's disturbance as the model sees it: white, of the residual's power
+    a = accel[kept]
+    residual = wrap_angle(np.arctan2(a[:, 1] - p.accel_bias_y, a[:, 2] - p.accel_bias_z)
+                          - tilt_kept)
+    power = _window_mean(residual ** 2, np.ones(len(kept)), half_width) * dt   # rad²·s
+    combined += 0.5 * loop_variance(power, p)
     tilt[kept] = tilt_kept
     std[kept] = np.sqrt(combined)
     return Smoothed(tilt, std, forward, backward)
