@@ -130,16 +130,15 @@ def main(argv: list[str] | None = None) -> int:
     rec = synthetic_recording(args.hours, args.rate)
     print(f'{len(rec)} samples ({args.hours:g} h at {args.rate:g} Hz)', flush=True)
     start = time.perf_counter()
-    TiltKalman.batch(rec.t, rec.gyro, rec.accel)
-    causal = time.perf_counter() - start
-    print(f'causal Kalman batch: {causal:.1f} s', flush=True)
-    start = time.perf_counter()
     smoothed = smooth(rec.t, rec.gyro, rec.accel)
     elapsed = time.perf_counter() - start
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(f'smoother: {elapsed:.1f} s ({len(rec) / elapsed / 1e6:.2f} M samples/s), '
           f'{np.isfinite(smoothed.tilt).mean():.4%} of the samples estimated; '
-          f'peak memory of the process {peak:.0f} MB')
+          f'peak memory of the process {peak:.0f} MB', flush=True)
+    start = time.perf_counter()
+    TiltKalman.batch(rec.t, rec.gyro, rec.accel)
+    print(f'causal Kalman batch alone, for comparison: {time.perf_counter() - start:.1f} s')
     return 0
 
 

@@ -51,12 +51,14 @@ and non-finite samples are handled as the filter handles them; a sample neither 
 estimates is NaN in both outputs.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 import math
 
 from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman
 from minseg_tilt.core.scaling import SATURATION_FRACTION
+from minseg_tilt.core.timing import classify_steps, Step
 import numpy as np
 
 CONSISTENCY_WINDOW = 10.0  # filter time constants 1/k₁ over which ⟨d²⟩ is averaged
@@ -170,31 +172,26 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     gyro = np.asarray(gyro, dtype=float)
     accel = np.asarray(accel, dtype=float)
     n = len(t)
-    forward = TiltKalman.batch(t, gyro, accel, p)
-    kept = np.flatnonzero(np.isfinite(forward))
+    # the two passes run at once; the backward one on the samples the forward one keeps by
+    # the rules of the README (checked below: if the filter kept others, it runs again)
+    kept = _kept(t, gyro, accel, p)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        running = pool.submit(TiltKalman.batch, t, gyro, accel, p)
+        backward_kept = _backward_pass(t, gyro, accel, kept, p)
+        forward = running.result()
+    if not np.array_equal(np.flatnonzero(np.isfinite(forward)), kept):
+        kept = np.flatnonzero(np.isfinite(forward))
+        backward_kept = _backward_pass(t, gyro, accel, kept, p)
     backward = np.full(n, np.nan)
     tilt = np.full(n, np.nan)
     std = np.full(n, np.nan)
     if len(kept) == 0:
         return Smoothed(tilt, std, forward, backward)
-    tk = t[kept]
-    if p.sample_time > 0.0:
-        dt = np.full(len(kept), p.sample_time)
-        seed = np.zeros(len(kept), dtype=bool)
-    else:
-        dt = np.diff(tk, prepend=tk[0])
-        seed = dt > p.max_gap           # the forward pass restarted after a gap here
-        dt = np.where(seed, np.median(dt[1:]) if len(dt) > 1 else 1.0, dt)
-        dt[0] = dt[1] if len(dt) > 1 else 1.0
-    seed[0] = True
-    # backward: the step from kept sample k + 1 back to k turns with ω(k + 1)
-    last = np.append(seed[1:], True)    # the last sample of each stretch
-    rate = gyro[kept]
-    rate_back = np.where(last[:, None], rate, np.roll(rate, -1, axis=0))
-    reverse = slice(None, None, -1)
-    backward_kept = TiltKalman.batch(-tk[reverse], -rate_back[reverse], accel[kept][reverse],
-                                     replace(p, gyro_bias=-p.gyro_bias))[reverse]
     backward[kept] = backward_kept
+    seed, last, dt = _stretches(t[kept], p)
+    rate = gyro[kept]
+    rate_back = _step_rates(rate, last)
+    reverse = slice(None, None, -1)
     clipped_f = _clipped(rate, p)
     clipped_b = _clipped(rate_back, p)
     clock = np.cumsum(dt)
@@ -229,6 +226,59 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     tilt[kept] = tilt_kept
     std[kept] = np.sqrt(combined)
     return Smoothed(tilt, std, forward, backward)
+
+
+def _kept(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, p: KalmanParams) -> np.ndarray:
+    """
+    Return the indices of the samples the causal filter uses (README: bad samples).
+
+    Finite stamp and readings, not an all-zero specific force (less the offsets), and a
+    stamp :func:`minseg_tilt.core.timing.classify_steps` integrates or restarts on.
+    """
+    if len(t) == 0:
+        return np.zeros(0, dtype=int)
+    a = accel - np.array([0.0, p.accel_bias_y, p.accel_bias_z])
+    finite = np.isfinite(t) & np.all(np.isfinite(gyro), 1) & np.all(np.isfinite(accel), 1)
+    used = np.flatnonzero(finite & np.any(a != 0.0, axis=1))
+    steps, _ = classify_steps(t[used], p.sample_time, p.max_gap)
+    return used[steps <= Step.RESTART]
+
+
+def _stretches(t: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return (seed, last, dt) of the kept stamps t (s).
+
+    ``seed`` is True where the forward pass is seeded, ``last`` on the last sample of each
+    gapless stretch, ``dt`` each sample's step (s; the median step on a seed).
+    """
+    if p.sample_time > 0.0:
+        dt = np.full(len(t), p.sample_time)
+        seed = np.zeros(len(t), dtype=bool)
+    else:
+        dt = np.diff(t, prepend=t[0])
+        seed = dt > p.max_gap           # the forward pass restarted after a gap here
+        dt = np.where(seed, np.median(dt[1:]) if len(dt) > 1 else 1.0, dt)
+        dt[0] = dt[1] if len(dt) > 1 else 1.0
+    seed[0] = True
+    return seed, np.append(seed[1:], True), dt
+
+
+def _step_rates(rate: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Return the rate (rad/s) of the step from kept sample k + 1 back to k: ω(k + 1)."""
+    return np.where(last[:, None], rate, np.roll(rate, -1, axis=0))
+
+
+def _backward_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, kept: np.ndarray,
+                   p: KalmanParams) -> np.ndarray:
+    """Return the filter's tilt (rad) run time-reversed over the kept samples, in time order."""
+    if len(kept) == 0:
+        return np.zeros(0)
+    tk = t[kept]
+    _, last, _ = _stretches(tk, p)
+    rate_back = _step_rates(gyro[kept], last)
+    reverse = slice(None, None, -1)
+    return TiltKalman.batch(-tk[reverse], -rate_back[reverse], accel[kept][reverse],
+                            replace(p, gyro_bias=-p.gyro_bias))[reverse]
 
 
 def _bridge(tilt: np.ndarray, variance: np.ndarray, clipped: np.ndarray, stretch: np.ndarray,
