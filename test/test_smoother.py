@@ -3,6 +3,7 @@
 import math
 from pathlib import Path
 
+from minseg_tilt.core import smoother
 from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman
 from minseg_tilt.core.recordings import find_recordings, load_recording, score
@@ -89,6 +90,15 @@ def test_skipped_samples_are_nan_in_both_outputs_and_every_other_sample_is_estim
     np.testing.assert_array_equal(np.isnan(result.std), skipped)
     assert np.all(result.std[~skipped] > 0.0)
     assert np.all(np.isfinite(result.backward[~skipped]))
+
+
+def test_when_the_filter_keeps_other_samples_the_backward_pass_follows_it(monkeypatch):
+    sim = still_sim(seconds=10.0)
+    expected = smooth(sim.t, sim.gyro, sim.accel)
+    monkeypatch.setattr(smoother, '_kept', lambda t, gyro, accel, p: np.arange(0, len(t), 2))
+    result = smooth(sim.t, sim.gyro, sim.accel)
+    np.testing.assert_array_equal(result.tilt, expected.tilt)
+    np.testing.assert_array_equal(result.std, expected.std)
 
 
 def test_a_gap_is_not_smoothed_across():
