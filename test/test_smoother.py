@@ -150,6 +150,15 @@ def test_the_lab_session_is_smoothed_better_than_the_causal_filter():
             < 0.5 * rms_error_deg(result.forward, sim.truth, mask))
 
 
+def test_a_model_without_gyro_noise_or_bias_walk_still_smooths():
+    sim = still_sim(seconds=10.0)
+    params = KalmanParams(gyro_noise_density=0.0, gyro_bias_walk=0.0,
+                          gyro_bias=MODEL.gyro_bias[0])
+    result = smooth(sim.t, sim.gyro, sim.accel, params)
+    assert np.all(np.isfinite(result.tilt)) and np.all(result.std > 0.0)
+    assert rms_error_deg(result.tilt, sim.truth, score_mask(sim.t, sim.truth)) < 0.1
+
+
 def test_empty_and_unusable_input_give_nan_without_an_error():
     empty = smooth(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
     assert empty.tilt.shape == (0,) and empty.std.shape == (0,)

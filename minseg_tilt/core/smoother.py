@@ -74,11 +74,19 @@ class Smoothed:
     backward: np.ndarray   # (N,) rad, the time-reversed filter's estimate
 
 
+MIN_BANDWIDTH = 1e-6  # 1/s; k₁ of a model with neither gyro noise nor bias walk
+
+
 def steady_state(params: KalmanParams) -> tuple[float, float]:
-    """Return (r in rad²·s, k₁ in 1/s) of the per-axis angle-and-bias model of the filter."""
+    """
+    Return (r in rad²·s, k₁ in 1/s) of the per-axis angle-and-bias model of the filter.
+
+    A model with neither gyro noise nor bias walk has no steady state (its filter keeps its
+    growing memory); k₁ is then MIN_BANDWIDTH, which leaves the growing-memory variance.
+    """
     r = (params.accel_noise_density / params.gravity) ** 2
     k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
-    return r, math.sqrt(params.gyro_noise_density ** 2 / r + 2.0 * k2)
+    return r, max(math.sqrt(params.gyro_noise_density ** 2 / r + 2.0 * k2), MIN_BANDWIDTH)
 
 
 def recovery(elapsed: np.ndarray, params: KalmanParams) -> np.ndarray:
