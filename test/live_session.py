@@ -19,9 +19,12 @@ ALPHA = 0.9
 TOPICS = ('/imu/data_raw', '/tilt/gyro', '/tilt/accel', '/tilt/complementary', '/tilt/truth')
 
 
-def record_live_session(ros, path: pathlib.Path, storage: str = 'mcap') -> dict[str, int]:
+def record_live_session(ros, path: pathlib.Path, storage: str = 'mcap',
+                        topics: tuple[str, ...] = TOPICS) -> dict[str, int]:
     """
     Record a still session of SECONDS s at RATE Hz through the whole pipeline into ``path``.
+
+    ``topics`` are the topics recorded (TOPICS: the samples, the three estimates, the truth).
 
     The sim plays once (no loop); the bag is closed once its counts stop changing with one
     estimate of each kind per sample. Return the messages written per topic.
@@ -38,7 +41,7 @@ def record_live_session(ros, path: pathlib.Path, storage: str = 'mcap') -> dict[
         Parameter('nominal_rate', value=RATE)])
     # a stand-in truth publisher, so the recorder subscribes before the sim streams
     ros.publisher(Float64, 'tilt/truth', TRUTH_QOS)
-    recorder = ros.start(RecordNode, bag=bag, topics=TOPICS)
+    recorder = ros.start(RecordNode, bag=bag, topics=topics)
     assert wait_for(lambda: not recorder.pending), f'no publisher for {recorder.pending}'
     sim = ros.start(SimNode, parameter_overrides=[
         Parameter('rate', value=RATE), Parameter('session', value='still'),

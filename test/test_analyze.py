@@ -5,7 +5,7 @@ import json
 import math
 import pathlib
 
-from live_session import ALPHA, GYRO_BIAS, record_live_session
+from live_session import ALPHA, GYRO_BIAS, record_live_session, TOPICS
 from matplotlib import image
 from minseg_tilt.analyze import align_by_order, main, parse_arguments, run
 from minseg_tilt.core.analysis import (analyze, ESTIMATORS, make_params, REFERENCE_LABEL,
@@ -351,3 +351,24 @@ def test_with_truth_both_scores_are_reported(tmp_path):
     point = report['alpha_sweep'][0]
     assert point['rms_error_deg'] is not None
     assert point['rms_error_vs_smoothed_reference_deg'] is not None
+
+
+def test_a_live_session_recorded_without_truth_is_scored_against_the_smoothed_reference(
+        ros, tmp_path):
+    record_live_session(ros, tmp_path / 'bag', 'mcap',
+                        tuple(t for t in TOPICS if t != '/tilt/truth'))
+    code, text = analyse(str(tmp_path / 'bag'), '--out', str(tmp_path / 'out'), '--no-plots',
+                         '-p', f'gyro_bias:={GYRO_BIAS}', '-p', f'alpha:={ALPHA}',
+                         '--alpha', '0.5,0.9,0.98')
+    assert code == 0
+    assert f'RMS errors are {REFERENCE_LABEL}' in text
+    rows = {line[:52].strip(): line[52:].split() for line in text.splitlines()}
+    for name in ESTIMATORS:
+        value = float(rows[f'RMS error {name} vs smoothed ref'][0])
+        assert math.isfinite(value) and value >= 0.0
+    for alpha in ('0.5', '0.9', '0.98'):
+        assert math.isfinite(float(rows[f'RMS error compl., alpha {alpha} vs smoothed ref'][0]))
+    assert 'RMS error gyro (replayed)' not in text
+    assert any(line.startswith('best alpha: ') and REFERENCE_LABEL in line
+               for line in text.splitlines())
+    assert 'recorded tilt/complementary vs replay: match' in text
