@@ -279,8 +279,11 @@ def calibrated_params() -> dict:
     return {name: make_params(name, calibration) for name in ESTIMATORS}
 
 
-def test_without_truth_the_lab_estimators_rank_as_against_the_truth_and_score_within_20_percent():
-    data = lab_data()
+@pytest.mark.parametrize('rate', [25.0, RATE])   # the lab's Ts = 0.04 s, and 100 Hz
+def test_without_truth_the_lab_estimators_rank_as_against_the_truth_and_score_within_20_percent(
+        rate):
+    recording = simulate(lab_session(), rate)
+    data = SessionData('sim', recording.t, recording.gyro, recording.accel, recording.truth)
     params = calibrated_params()
     with_truth = analyze(data, params)
     blind = analyze(dataclasses.replace(data, truth=np.full(len(data.t), np.nan)), params)
