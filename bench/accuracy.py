@@ -17,6 +17,7 @@ Usage: ``./run bench accuracy [--out DIR] [--data DIR] [--sim-rate HZ]``.
 """
 
 import argparse
+import functools
 import json
 import math
 from pathlib import Path
@@ -38,6 +39,7 @@ from minseg_tilt.core.scaling import STANDARD_GRAVITY  # noqa: E402
 from minseg_tilt.core.simulation import lab_session, SensorModel  # noqa: E402
 from minseg_tilt.core.simulation import simulate, still_session  # noqa: E402
 import numpy as np  # noqa: E402
+from offline import offline_report  # noqa: E402
 from peers import PEERS  # noqa: E402
 import speed  # noqa: E402
 import yaml  # noqa: E402
@@ -66,6 +68,12 @@ def _fields(cls, values: dict) -> dict:
 
 
 MINSEG_ONLY = ('gyro_bias', 'accel_bias_y', 'accel_bias_z', 'gyro_full_scale')
+
+
+def kalman_params(config: dict, rec: Recording) -> KalmanParams:
+    """Return the parameters the causal ``kalman`` row runs with on ``rec``."""
+    foreign = {} if rec.name.startswith(SIM_PREFIX) else dict.fromkeys(MINSEG_ONLY, 0.0)
+    return KalmanParams(**_fields(KalmanParams, {**config['kalman_estimator'], **foreign}))
 
 
 def estimators(config: dict, foreign: bool) -> dict:
@@ -263,6 +271,9 @@ def main(argv: list[str] | None = None) -> int:
         sims = sim_recordings(args.sim_rate)
         scores, throughput, estimates = run(real + sims, config)
         costs = speed.measure(real)
+        offline_text, offline = offline_report(
+            real + sims, [rec.name for rec in real], scores,
+            functools.partial(kalman_params, config))
     except DataError as error:
         print(f'accuracy: {error}', file=sys.stderr)
         return 1
@@ -286,17 +297,20 @@ def main(argv: list[str] | None = None) -> int:
     print(fixed)
     print(summary)
     print(cost_table)
+    print(offline_text)
     peers = [n for n in scores[real_names[0]] if n.split('@')[0] in PEERS]
     worst_margin = {rec: scores[rec]['kalman'] - min(scores[rec][p] for p in peers)
                     for rec in real_names}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / 'accuracy.md').write_text('\n'.join((table, fixed, summary, cost_table)))
+    (args.out / 'accuracy.md').write_text(
+        '\n'.join((table, fixed, summary, cost_table, offline_text)))
     names = list(scores[real_names[0]])
     (args.out / 'accuracy.json').write_text(json.dumps({
         'rms_deg': scores, 'samples_per_s': throughput,
         'summary_real': summary_rows(scores, names, real_names),
         'optimal_bound_deg': bound, 'sim_rate_hz': args.sim_rate,
-        'kalman_minus_best_peer_deg': worst_margin, 'cost': costs}, indent=2))
+        'kalman_minus_best_peer_deg': worst_margin, 'cost': costs, 'offline': offline},
+        indent=2))
     worst = max(real_names, key=lambda name: scores[name]['kalman'])
     rec = next(r for r in real if r.name == worst)
     plot_worst(rec, estimates[worst], args.out / 'accuracy_worst.png')
