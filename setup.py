@@ -35,6 +35,7 @@ setup(
             'analyze = minseg_tilt.analyze:main',
             'bode = minseg_tilt.bode:main',
             'pipeline = minseg_tilt.pipeline:main',
+            'scope = minseg_tilt.scope:main',
         ],
     },
 )
