@@ -10,6 +10,7 @@ its descriptor, set with the parameter service; and has buttons for ``~/reset``,
 
 import argparse
 import ipaddress
+import os
 import queue
 import socket
 import sys
@@ -157,6 +158,9 @@ def main(args: list[str] | None = None) -> None:
             recording.stop()
             print(f'scope: recording stopped: {recording.path}', flush=True)
     app.on_shutdown(stop_recording)
+    # A test that started this process leaves its PYTEST_CURRENT_TEST in the environment;
+    # NiceGUI would take that for its own test mode and ignore host and port.
+    os.environ.pop('PYTEST_CURRENT_TEST', None)
     try:
         ui.run(host=options.host, port=options.port, title='minseg_tilt scope', reload=False,
                show=False, show_welcome_message=False, uvicorn_logging_level='warning',

@@ -58,8 +58,14 @@ class Recording:
 
     @property
     def status(self) -> str:
-        """Return the recorder's latest line (progress, or how it ended)."""
-        return self.lines[-1] if self.lines else 'starting'
+        """Return the recorder's progress line, or once it ended what it said at the end."""
+        if not self.lines:
+            return 'starting'
+        if self.running:
+            return self.lines[-1]
+        ending = [line for line in self.lines
+                  if line.startswith('record:') and ' writing ' not in line]
+        return '; '.join(ending) or self.lines[-1]
 
     def stop(self) -> int:
         """Stop the recorder like Ctrl-C (SIGINT), wait for it, and return its exit code."""

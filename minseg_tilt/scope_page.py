@@ -96,7 +96,8 @@ class ParameterControl:
                     control.description + (f' ({control.constraints})'
                                            if control.constraints else ''))
                 self._build()
-            self.reason = ui.label('').classes('text-negative text-xs scope-reason')
+            self.reason = ui.label('').classes('text-negative text-xs scope-reason').props(
+                f'data-parameter={control.name}')
         if control.read_only:
             for element in (self.slider, self.entry):
                 if element is not None:
@@ -307,7 +308,8 @@ class Tools:
                 with ui.row().classes('w-full items-center no-wrap'):
                     self.path = ui.input('bag folder', value=str(default_bag_path())).classes(
                         'grow')
-                    self.record_button = ui.button('start', on_click=self.toggle_recording)
+                    self.record_button = ui.button(
+                        'start', on_click=self.toggle_recording).classes('scope-record-button')
                 self.record_status = ui.label('').classes('font-mono text-xs '
                                                           'scope-record-status')
         self.refresh()
