@@ -17,7 +17,7 @@ import tempfile
 import time
 
 from minseg_tilt.core.estimators import wrap_angle
-from minseg_tilt.core.simulation import lab_session
+from minseg_tilt.core.simulation import lab_session, simulate
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -28,6 +28,7 @@ from std_msgs.msg import Float64
 ESTIMATES = ('gyro', 'accel', 'complementary')
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'minseg_tilt.yaml'
 END_AFTER_SILENCE = 1.5  # s without truth after the scripted session ends the demo
+OFFSET_AFTER = 10  # truth messages received before the live line measures the pairing
 
 
 class Series:
@@ -49,9 +50,26 @@ class Scope(Node):
         super().__init__('demo_scope')
         self.start = start
         self.series = {name: Series() for name in ('truth', *ESTIMATES)}
+        self._offset: int | None = None  # truth message of the first complementary estimate
         for name in self.series:
             self.create_subscription(Float64, f'tilt/{name}', self._keeper(name),
                                      QoSProfile(depth=100))
+
+    def truth_deg(self) -> float:
+        """
+        Return the true angle (deg) of the sample of the latest complementary estimate.
+
+        The offset between the estimates and the truth messages is measured once enough
+        truth has arrived, and kept. NaN before the first truth message (the final report
+        and the plot pair those samples too, from the session's own truth).
+        """
+        estimates, truth = self.series['complementary'], self.series['truth']
+        if self._offset is None and len(truth.t) >= OFFSET_AFTER:
+            self._offset = estimate_offset(np.asarray(estimates.t), np.asarray(truth.t), 0)
+        if self._offset is None or not estimates.t:
+            return truth.last_deg()
+        k = min(len(estimates.t) - 1 + self._offset, len(truth.value) - 1)
+        return math.degrees(truth.value[k]) if k >= 0 else math.nan
 
     def _keeper(self, name: str):
         series = self.series[name]
@@ -62,21 +80,92 @@ class Scope(Node):
         return keep
 
 
-def aligned_errors(series: dict[str, Series]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def truth_index(received: np.ndarray, truth: np.ndarray) -> int | None:
     """
-    Return each estimate's (arrival time s, wrapped error rad) against the latest truth.
+    Return the index in ``truth`` (the session's true angles) of the first received value.
 
-    The sim publishes the truth right after writing the sample, so the truth that arrived
-    last before an estimate is the truth of that estimate's sample.
+    The received values are a run of the session's own, from wherever the subscription
+    matched. A value that occurs once in the session (one on a slope, not on a hold) fixes
+    where the run starts, and the whole run must then agree exactly. None when no received
+    value is unique yet (the run lies on a hold) or the run does not agree.
     """
+    received = np.asarray(received, dtype=float)
+    values, counts = np.unique(truth, return_counts=True)
+    unique = set(values[counts == 1].tolist())
+    k = next((k for k, v in enumerate(received.tolist()) if v in unique), None)
+    if k is None:
+        return None
+    start = int(np.flatnonzero(truth == received[k])[0]) - k
+    if start < 0 or not np.array_equal(truth[start:start + received.size], received):
+        return None
+    return start
+
+
+def estimate_offset(estimate_t: np.ndarray, truth_t: np.ndarray, first_truth: int,
+                    search: int = 250) -> int:
+    """
+    Return the sample index of an estimator's first message.
+
+    Each estimate is published once per sample, so message m is sample m + offset. The
+    offset is the one that puts the estimates' arrivals closest to (just after) those of
+    the truth of the same samples, ``truth_t[k]`` being the arrival of sample
+    ``first_truth + k``: a whole-sample shift shows as a period's difference.
+    """
+    best, best_cost = 0, math.inf
+    for offset in range(-search, search + 1):
+        k = np.arange(estimate_t.size) + offset - first_truth  # index into truth_t
+        ok = (k >= 0) & (k < truth_t.size)
+        if ok.sum() < min(10, estimate_t.size):
+            continue
+        cost = float(np.median(np.abs(estimate_t[ok] - truth_t[k[ok]])))
+        if cost < best_cost:
+            best, best_cost = offset, cost
+    return best
+
+
+def paired_truth(series: dict[str, Series], truth: np.ndarray | None
+                 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """
+    Return the true angles and the index into them of every estimate (paired by sample).
+
+    ``truth`` is the session's true angle of every sample, None on a board. When the
+    received truth places itself in the session, every estimate gets the truth of its own
+    sample, including the first seconds whose truth messages were lost while DDS discovered
+    the sim; else (a run that never left a hold, a board) the received truth messages are
+    the truth, and the estimates before the first of them have none (index -1).
+    """
+    received = np.asarray(series['truth'].value, dtype=float)
+    first = truth_index(received, truth) if truth is not None else None
+    if first is None:
+        truth, first = received, 0
     truth_t = np.asarray(series['truth'].t)
-    truth = np.asarray(series['truth'].value)
-    errors = {}
+    indices = {}
     for name in ESTIMATES:
         t = np.asarray(series[name].t)
-        index = np.searchsorted(truth_t, t, side='right') - 1
+        if truth_t.size == 0:
+            indices[name] = np.full(t.size, -1)
+            continue
+        index = np.arange(t.size) + estimate_offset(t, truth_t, first)
+        indices[name] = np.where(index < truth.size, index, -1)
+    return truth, indices
+
+
+def aligned_errors(series: dict[str, Series], truth: np.ndarray | None
+                   ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """
+    Return each estimate's (arrival time s, wrapped error rad) against the truth of its sample.
+
+    Pairing an estimate with the truth that arrived last before it instead pairs it with
+    the next sample's truth whenever that overtakes the estimate on the way (a 250 deg/s
+    turn is 10 deg a sample at 25 Hz), and leaves the samples before the demo's truth
+    subscription matched without a truth.
+    """
+    truth, indices = paired_truth(series, truth)
+    errors = {}
+    for name, index in indices.items():
         ok = index >= 0
-        errors[name] = t[ok], wrap_angle(np.asarray(series[name].value)[ok] - truth[index[ok]])
+        errors[name] = (np.asarray(series[name].t)[ok],
+                        wrap_angle(np.asarray(series[name].value)[ok] - truth[index[ok]]))
     return errors
 
 
@@ -85,19 +174,27 @@ def rms_deg(error: np.ndarray) -> float:
     return math.degrees(math.sqrt(np.mean(error ** 2))) if error.size else math.nan
 
 
-def plot(series: dict[str, Series], path: pathlib.Path) -> None:
-    """Write the estimates and the truth over time (deg), and their errors, to ``path``."""
+def plot(series: dict[str, Series], path: pathlib.Path, truth: np.ndarray | None) -> None:
+    """
+    Write the estimates and the truth over time (deg), and their errors, to ``path``.
+
+    ``truth`` is the true angle of every sample of the simulated session, None on a board.
+    """
     import matplotlib
     matplotlib.use('Agg')
     from matplotlib import pyplot
 
-    has_truth = bool(series['truth'].t)
+    errors = aligned_errors(series, truth)
+    has_truth = any(t.size for t, _ in errors.values())
     figure, axes = pyplot.subplots(2 if has_truth else 1, 1, sharex=True, squeeze=False,
                                    figsize=(11, 7 if has_truth else 4))
     top = axes[0, 0]
     if has_truth:
-        top.plot(series['truth'].t, np.degrees(series['truth'].value), 'k', lw=2.5,
-                 alpha=0.35, label='truth')
+        angles, indices = paired_truth(series, truth)
+        ok = indices['complementary'] >= 0
+        top.plot(np.asarray(series['complementary'].t)[ok],
+                 np.degrees(angles[indices['complementary'][ok]]), 'k', lw=2.5, alpha=0.35,
+                 label='truth')
     for name in ESTIMATES:
         top.plot(series[name].t, np.degrees(series[name].value), lw=1, label=name)
     top.set_ylabel('tilt [deg]')
@@ -105,7 +202,7 @@ def plot(series: dict[str, Series], path: pathlib.Path) -> None:
     top.grid(alpha=0.3)
     if has_truth:
         bottom = axes[1, 0]
-        for name, (t, error) in aligned_errors(series).items():
+        for name, (t, error) in errors.items():
             bottom.plot(t, np.degrees(error), lw=1, label=name)
         bottom.set_ylabel('error [deg]')
         bottom.grid(alpha=0.3)
@@ -163,10 +260,10 @@ def stop_processes(processes: list[subprocess.Popen]) -> None:
 
 
 def status_line(scope: Scope, elapsed: float) -> str:
-    """Return the live line: time, truth and the three estimates in degrees."""
-    values = '  '.join(f'{name} {scope.series[name].last_deg():7.1f}'
-                       for name in ('truth', *ESTIMATES))
-    return f't {elapsed:5.1f} s  [deg]  {values}'
+    """Return the live line: time, the truth of the latest sample and the three estimates."""
+    shown = scope.truth_deg()
+    values = '  '.join(f'{name} {scope.series[name].last_deg():7.1f}' for name in ESTIMATES)
+    return f't {elapsed:5.1f} s  [deg]  truth {shown:7.1f}  {values}'
 
 
 def main(args: list[str] | None = None) -> None:
@@ -184,6 +281,8 @@ def main(args: list[str] | None = None) -> None:
                         help='folder for the plot and the node logs')
     options = parser.parse_args(args)
 
+    # The sim plays the lab session once (loop false): the true angle of every sample.
+    truth_angles = None if options.port else simulate(lab_session(), options.rate).truth
     rclpy.init()
     start = time.monotonic()
     scope = Scope(start)
@@ -202,11 +301,11 @@ def main(args: list[str] | None = None) -> None:
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.05)
             elapsed = time.monotonic() - start
-            truth = scope.series['truth'].t
+            truth_arrivals = scope.series['truth'].t
             if duration is not None and elapsed >= duration:
                 break
-            if (duration is None and options.port is None and truth
-                    and elapsed - truth[-1] > END_AFTER_SILENCE):
+            if (duration is None and options.port is None and truth_arrivals
+                    and elapsed - truth_arrivals[-1] > END_AFTER_SILENCE):
                 break
             if elapsed - last_print >= (0.2 if interactive else 2.0):
                 last_print = elapsed
@@ -220,18 +319,18 @@ def main(args: list[str] | None = None) -> None:
         executor.shutdown()
         scope.destroy_node()
         rclpy.try_shutdown()
-    report(scope.series, options.out / 'demo.png')
+    report(scope.series, options.out / 'demo.png', truth_angles)
 
 
-def report(series: dict[str, Series], path: pathlib.Path) -> None:
-    """Print the RMS error table and write the plot."""
+def report(series: dict[str, Series], path: pathlib.Path, truth: np.ndarray | None) -> None:
+    """Print the RMS error table (each estimate against the truth of its sample), plot."""
     counts = ', '.join(f'{name} {len(s.t)}' for name, s in series.items())
     print(f'samples received: {counts}')
     if series['truth'].t:
         print('RMS error against the truth over the run:')
-        for name, (_, error) in aligned_errors(series).items():
+        for name, (_, error) in aligned_errors(series, truth).items():
             print(f'  {name:>13}: {rms_deg(error):6.2f} deg')
-    plot(series, path)
+    plot(series, path, truth)
     print(f'plot written to {path}')
 
 

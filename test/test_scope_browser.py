@@ -115,7 +115,7 @@ def test_dragging_alpha_sets_the_node_and_the_estimate_follows(page, ros):
     for kept in estimates.values():
         kept.clear()
     assert wait_for(lambda: len(estimates['complementary']) > 50, 10.0)
-    accel = set(round(v, 9) for v in estimates['accel'])
+    accel = {round(v, 9) for v in estimates['accel']}
     assert sum(round(v, 9) in accel for v in estimates['complementary'][5:45]) >= 38
     tau = page.find_element(By.CSS_SELECTOR, f'{CARD} .scope-tau').text
     ts = float(re.search(r'Ts = ([0-9.e-]+) s', tau).group(1))
