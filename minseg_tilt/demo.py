@@ -18,6 +18,7 @@ import time
 
 from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.simulation import lab_session, simulate
+from minseg_tilt.scope_address import DEFAULT_HOST as SCOPE_HOST, DEFAULT_PORT, port_problem
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -28,6 +29,7 @@ from std_msgs.msg import Float64
 ESTIMATES = ('gyro', 'accel', 'complementary')
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'minseg_tilt.yaml'
 END_AFTER_SILENCE = 1.5  # s without truth after the scripted session ends the demo
+ARRIVAL_TOLERANCE = 0.002  # s an estimate may be taken before its truth (callback order)
 OFFSET_AFTER = 10  # truth messages received before the live line measures the pairing
 
 
@@ -106,20 +108,22 @@ def estimate_offset(estimate_t: np.ndarray, truth_t: np.ndarray, first_truth: in
     """
     Return the sample index of an estimator's first message.
 
-    Each estimate is published once per sample, so message m is sample m + offset. The
-    offset is the one that puts the estimates' arrivals closest to (just after) those of
-    the truth of the same samples, ``truth_t[k]`` being the arrival of sample
-    ``first_truth + k``: a whole-sample shift shows as a period's difference.
+    Each estimate is published once per sample, so message m is sample m + offset;
+    ``truth_t[k]`` is the arrival (s) of the truth of sample ``first_truth + k``. The sim
+    publishes a sample's truth as it writes the sample, and its estimate arrives after a trip
+    through the driver and the estimator: the offset is the one whose estimates arrive
+    after their truths (median) by the least. Pairing with a later sample would have them
+    arrive before it, so this holds while that trip takes less than a sample period.
     """
-    best, best_cost = 0, math.inf
+    best, best_lag = 0, math.inf
     for offset in range(-search, search + 1):
         k = np.arange(estimate_t.size) + offset - first_truth  # index into truth_t
         ok = (k >= 0) & (k < truth_t.size)
         if ok.sum() < min(10, estimate_t.size):
             continue
-        cost = float(np.median(np.abs(estimate_t[ok] - truth_t[k[ok]])))
-        if cost < best_cost:
-            best, best_cost = offset, cost
+        lag = float(np.median(estimate_t[ok] - truth_t[k[ok]]))
+        if -ARRIVAL_TOLERANCE <= lag < best_lag:
+            best, best_lag = offset, lag
     return best
 
 
@@ -247,6 +251,21 @@ def spawn(name: str, ros_args: list[str], logs: pathlib.Path) -> subprocess.Pope
             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 
 
+def start_scope(port: int, logs: pathlib.Path) -> subprocess.Popen | None:
+    """Start ``scope`` on 127.0.0.1:``port`` and print its address; None when it cannot."""
+    problem = port_problem(SCOPE_HOST, port)
+    if problem is not None:
+        print(f'demo: no live scope: {problem} (--scope-port to choose another)', flush=True)
+        return None
+    logs.mkdir(parents=True, exist_ok=True)
+    with open(logs / 'scope.log', 'w') as log:
+        viewer = subprocess.Popen(
+            [sys.executable, '-m', 'minseg_tilt.scope', '--host', SCOPE_HOST, '--port',
+             str(port)], stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    print(f'demo: live scope at http://{SCOPE_HOST}:{port}/ (open it in a browser)', flush=True)
+    return viewer
+
+
 def stop_processes(processes: list[subprocess.Popen]) -> None:
     """Stop the pipeline like Ctrl-C would, in order, and wait for every process."""
     for process in processes:
@@ -279,7 +298,13 @@ def main(args: list[str] | None = None) -> None:
                         help='wire format the sim streams')
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out'),
                         help='folder for the plot and the node logs')
+    parser.add_argument('--scope-port', type=int, default=DEFAULT_PORT,
+                        help=f'port of the live scope on 127.0.0.1 (default {DEFAULT_PORT})')
+    parser.add_argument('--no-scope', action='store_true',
+                        help='do not serve the live scope in the browser')
     options = parser.parse_args(args)
+    if not 1 <= options.scope_port <= 65535:
+        parser.error(f'--scope-port must be in 1 ... 65535, got {options.scope_port}')
 
     # The sim plays the lab session once (loop false): the true angle of every sample.
     truth_angles = None if options.port else simulate(lab_session(), options.rate).truth
@@ -290,7 +315,10 @@ def main(args: list[str] | None = None) -> None:
     executor.add_node(scope)
     workdir = tempfile.mkdtemp(prefix='minseg_demo_')
     link = os.path.join(workdir, 'minseg')
+    viewer = None if options.no_scope else start_scope(options.scope_port, options.out / 'logs')
     processes = start_processes(options, link, options.out / 'logs', scope, executor)
+    if viewer is not None:
+        processes.insert(0, viewer)
     start = scope.start = time.monotonic()  # the session starts with the sim's stream
     print(f'demo: {"real board on " + options.port if options.port else "simulated MinSeg"}; '
           f'node logs in {options.out / "logs"}; Ctrl-C to stop', flush=True)

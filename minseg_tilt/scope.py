@@ -9,13 +9,12 @@ its descriptor, set with the parameter service; and has buttons for ``~/reset``,
 """
 
 import argparse
-import ipaddress
 import os
 import queue
-import socket
 import sys
 import threading
 
+from minseg_tilt.scope_address import DEFAULT_HOST, DEFAULT_PORT, is_loopback, port_problem
 from minseg_tilt.scope_jobs import Calibrator
 from minseg_tilt.scope_node import ScopeNode
 from minseg_tilt.scope_page import build
@@ -27,8 +26,6 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-DEFAULT_HOST = '127.0.0.1'
-DEFAULT_PORT = 8080
 SPIN_TIMEOUT = 0.1  # s: this rclpy's EventsExecutor busy-loops when spun without a timeout
 
 
@@ -79,32 +76,6 @@ class RosThread:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=5.0)
-
-
-def is_loopback(host: str) -> bool:
-    """Return whether ``host`` is a loopback address (or ``localhost``)."""
-    if host == 'localhost':
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def port_problem(host: str, port: int) -> str | None:
-    """Return why the page cannot be served on host:port (in use, no such address), or None."""
-    try:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
-    except socket.gaierror as error:
-        return f'cannot resolve {host}: {error.strerror}'
-    family, kind, proto, _, address = infos[0]
-    with socket.socket(family, kind, proto) as probe:
-        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            probe.bind(address)
-        except OSError as error:
-            return f'cannot serve on {host}:{port}: {error.strerror}'
-    return None
 
 
 def parse_arguments(args: list[str]) -> argparse.Namespace:

@@ -1,22 +1,52 @@
 """The demo end to end: sim, driver and estimators as processes, live lines, RMS and a plot."""
 
+import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
+import urllib.request
 
 from minseg_tilt.core.protocol import encode_frame, RawSample
+from minseg_tilt.core.simulation import lab_session, simulate
+from minseg_tilt.demo import aligned_errors, estimate_offset, Series, truth_index
 from minseg_tilt.pty_board import PtyBoard
+import numpy as np
+import pytest
 
 
-def test_demo_runs_the_pipeline_and_reports_rms_errors_and_a_plot(tmp_path):
-    run = subprocess.run(
-        [sys.executable, '-m', 'minseg_tilt.demo', '--duration', '12', '--out', str(tmp_path)],
-        capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, run.stdout + run.stderr
-    assert 'Traceback' not in run.stdout + run.stderr
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        return probe.getsockname()[1]
+
+
+def test_demo_runs_the_pipeline_serves_the_scope_and_reports_rms_errors_and_a_plot(tmp_path):
+    port = free_port()
+    demo = subprocess.Popen(
+        [sys.executable, '-m', 'minseg_tilt.demo', '--duration', '14', '--out', str(tmp_path),
+         '--scope-port', str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    page = ''
+    deadline = time.monotonic() + 60
+    while not page and time.monotonic() < deadline and demo.poll() is None:
+        try:
+            with urllib.request.urlopen(f'http://127.0.0.1:{port}/', timeout=2) as answer:
+                page = answer.read().decode()
+        except OSError:
+            time.sleep(0.3)
+    output, _ = demo.communicate(timeout=120)
+    assert demo.returncode == 0, output
+    assert '<title>minseg_tilt scope</title>' in page
+    assert f'demo: live scope at http://127.0.0.1:{port}/' in output
+    assert 'Traceback' not in output
+    assert 'Traceback' not in (tmp_path / 'logs' / 'scope.log').read_text()
+    lines = [line for line in output.splitlines() if line.startswith('t ')]
+    truths = [line.split('truth')[1].split()[0] for line in lines]
+    assert 'nan' not in truths[2:], lines  # the live truth from the first truth message on
+    run = subprocess.CompletedProcess(demo.args, demo.returncode, output, '')
     assert 'truth' in run.stdout and 'complementary' in run.stdout
     counts = dict(part.split() for part in
                   run.stdout.split('samples received: ')[1].splitlines()[0].split(', '))
@@ -30,7 +60,7 @@ def test_demo_runs_the_pipeline_and_reports_rms_errors_and_a_plot(tmp_path):
 
 def test_ctrl_c_ends_the_demo_cleanly_with_the_plot_written(tmp_path):
     demo = subprocess.Popen(
-        [sys.executable, '-m', 'minseg_tilt.demo', '--out', str(tmp_path)],
+        [sys.executable, '-m', 'minseg_tilt.demo', '--out', str(tmp_path), '--no-scope'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (tmp_path / 'logs' / 'sim.log').exists():
@@ -41,6 +71,7 @@ def test_ctrl_c_ends_the_demo_cleanly_with_the_plot_written(tmp_path):
     assert demo.returncode == 0, output
     assert 'Traceback' not in output
     assert 'plot written' in output and (tmp_path / 'demo.png').is_file()
+    assert 'live scope' not in output and not (tmp_path / 'logs' / 'scope.log').exists()
 
 
 def test_demo_on_a_board_port_shows_the_estimates_without_truth(tmp_path):
@@ -58,7 +89,8 @@ def test_demo_on_a_board_port_shows_the_estimates_without_truth(tmp_path):
         try:
             run = subprocess.run(
                 [sys.executable, '-m', 'minseg_tilt.demo', '--port', board.link,
-                 '--rate', '50', '--duration', '10', '--out', str(tmp_path / 'out')],
+                 '--rate', '50', '--duration', '10', '--out', str(tmp_path / 'out'),
+                 '--no-scope'],
                 capture_output=True, text=True, timeout=120)
         finally:
             stop.set()
@@ -69,3 +101,73 @@ def test_demo_on_a_board_port_shows_the_estimates_without_truth(tmp_path):
                   run.stdout.split('samples received: ')[1].splitlines()[0].split(', '))
     assert counts['truth'] == '0' and int(counts['complementary']) > 100, counts
     assert (tmp_path / 'out' / 'demo.png').is_file()
+
+
+RATE = 25.0
+PERIOD = 1.0 / RATE
+TRUTH = simulate(lab_session(), RATE).truth  # the lab session: 10 s flat, then it moves
+
+
+def stream(first: int, count: int, lag: float, values) -> Series:
+    """Return a Series of samples first ... first + count - 1 arriving lag s after sample k."""
+    series = Series()
+    series.t = [k * PERIOD + lag for k in range(first, first + count)]
+    series.value = [float(values[k]) for k in range(first, first + count)]
+    return series
+
+
+@pytest.mark.parametrize('first', [0, 30, 255, 700])
+def test_truth_index_places_a_received_run_in_the_session(first):
+    assert truth_index(TRUTH[first:first + 400], TRUTH) == first
+
+
+def test_truth_index_waits_while_every_received_value_lies_on_a_hold():
+    assert truth_index(TRUTH[10:60], TRUTH) is None  # flat: 0 rad at every sample
+    assert truth_index(np.array([]), TRUTH) is None
+
+
+def test_truth_index_refuses_a_run_that_is_not_the_sessions():
+    received = TRUTH[300:400].copy()
+    received[50] += 1e-3
+    assert truth_index(received, TRUTH) is None
+
+
+@pytest.mark.parametrize('first_estimate, first_truth, lag', [
+    (0, 0, 0.004), (0, 75, 0.004), (17, 75, 0.030), (90, 40, 0.012), (0, 3, 0.0)])
+def test_estimate_offset_finds_the_sample_of_the_first_estimate(first_estimate, first_truth, lag):
+    estimates = stream(first_estimate, 600, lag, TRUTH)
+    truth = stream(first_truth, 600, 0.001, TRUTH)
+    assert estimate_offset(np.array(estimates.t), np.array(truth.t), first_truth) == \
+        first_estimate
+
+
+def test_a_perfect_estimate_has_no_error_when_its_message_is_taken_after_the_next_truth():
+    """
+    Pairing by arrival gave a perfect estimator errors of a sample's motion (the spikes).
+
+    Estimates arrive 4 ms after their sample, but every tenth is taken 45 ms late (the demo's
+    executor busy), after the truth of the next sample. The truth messages of the first
+    3 s were lost while DDS discovered the sim.
+    """
+    series = {'truth': stream(75, 1000, 0.001, TRUTH)}
+    for name in ('gyro', 'accel', 'complementary'):
+        series[name] = stream(0, 1075, 0.004, TRUTH)
+        series[name].t = [t + (0.041 if k % 10 == 9 else 0.0)
+                          for k, t in enumerate(series[name].t)]
+    for t, error in aligned_errors(series, TRUTH).values():
+        assert t.size == 1075  # every estimate has its truth, the first 3 s included
+        np.testing.assert_array_equal(error, 0.0)
+    truth_t = np.array(series['truth'].t)
+    by_arrival = np.searchsorted(truth_t, np.array(series['accel'].t), side='right') - 1 + 75
+    wrong = by_arrival[75:] != np.arange(75, 1075)
+    assert wrong.sum() == 100  # what the demo did: a tenth paired with the next sample
+    assert np.degrees(np.abs(TRUTH[by_arrival[75:]] - TRUTH[75:1075]).max()) > 2.0
+
+
+def test_without_the_sessions_truth_the_received_truth_is_paired_by_sample():
+    series = {'truth': stream(75, 300, 0.001, TRUTH)}
+    for name in ('gyro', 'accel', 'complementary'):
+        series[name] = stream(0, 375, 0.02, TRUTH)
+    for t, error in aligned_errors(series, None).values():
+        assert t.size == 300 and math.isclose(t[0], 75 * PERIOD + 0.02)
+        np.testing.assert_array_equal(error, 0.0)
