@@ -101,10 +101,14 @@ class CalibrationState:
 class Calibrator:
     """Measure with a CalibrateNode on the scope's executor; apply the values on a click."""
 
-    def __init__(self, add_node, remove_node, namespace: str = '') -> None:
-        """Use ``add_node(node)``/``remove_node(node)`` to spin the node while it listens."""
+    def __init__(self, add_node, remove_node, namespace: str = '', **node_kwargs) -> None:
+        """
+        Use ``add_node(node)``/``remove_node(node)`` to spin the node while it listens.
+
+        ``node_kwargs`` go to the node (e.g. ``context``).
+        """
         self._add, self._remove = add_node, remove_node
-        self._namespace = namespace
+        self._namespace, self._node_kwargs = namespace, node_kwargs
         self.state = CalibrationState()
         self._node: CalibrateNode | None = None
         self._gyro_scale = gyro_counts_per_rad_s(GYRO_FULL_SCALE_DPS)
@@ -119,7 +123,7 @@ class Calibrator:
                 min_samples: int = 100) -> CalibrationState:
         """Listen for ``duration`` s (blocking: call it on a worker thread) and measure."""
         self.state = CalibrationState(phase='listening')
-        node = self._node = _CalibrateNode(self._namespace)
+        node = self._node = _CalibrateNode(self._namespace, **self._node_kwargs)
         self._add(node)
         listened = threading.Event()
         watcher = threading.Thread(target=self._watch, args=(node, duration, listened),
@@ -176,8 +180,8 @@ class Calibrator:
 class _CalibrateNode(CalibrateNode):
     """``calibrate``'s node, in the scope's namespace, setting only the nodes in it."""
 
-    def __init__(self, namespace: str) -> None:
-        super().__init__(**({'namespace': namespace} if namespace else {}))
+    def __init__(self, namespace: str, **kwargs) -> None:
+        super().__init__(**({'namespace': namespace} if namespace else {}), **kwargs)
         self._prefix = namespace.rstrip('/') + '/' if namespace else ''
 
     def targets(self) -> list[str]:

@@ -29,7 +29,8 @@ from rcl_interfaces.msg import ParameterEvent
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import qos_profile_parameter_events, qos_profile_sensor_data, QoSProfile
+from rclpy.qos import (qos_profile_parameter_events, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -39,6 +40,9 @@ SERVICE_TIMEOUT = 5.0  # s a parameter or reset call may take
 IMU_CHANNELS = (('gyro x', 'deg/s'), ('gyro y', 'deg/s'), ('gyro z', 'deg/s'),
                 ('accel x', 'm/s^2'), ('accel y', 'm/s^2'), ('accel z', 'm/s^2'))
 STAMPS_KEPT = 200  # imu stamps kept to measure the sample time
+# Best effort takes reliable publishers and best-effort ones alike, and asks a publisher for
+# no resends: a viewer falling behind costs the estimators nothing.
+VIEWER_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 ROS_OWN_PARAMETERS = ('use_sim_time', 'start_type_description_service')  # not the node's
 
 
@@ -144,7 +148,7 @@ class ScopeNode(Node):
             now = time.monotonic() - self.start
             with self._lock:
                 trace.add(now, math.degrees(msg.data))
-        self.create_subscription(Float64, topic, keep, QoSProfile(depth=100))
+        self.create_subscription(Float64, topic, keep, VIEWER_QOS)
 
     def _subscribe_imu(self, topic: str) -> None:
         names = [f'{topic} {channel}' for channel, _ in IMU_CHANNELS]
