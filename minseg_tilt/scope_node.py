@@ -16,6 +16,7 @@ Every method the page calls returns at once; the ones that ask a node return a
 from concurrent.futures import Future
 import dataclasses
 import math
+import struct
 import threading
 import time
 from typing import Any
@@ -31,6 +32,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import (qos_profile_parameter_events, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -44,6 +46,23 @@ STAMPS_KEPT = 200  # imu stamps kept to measure the sample time
 # no resends: a viewer falling behind costs the estimators nothing.
 VIEWER_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 ROS_OWN_PARAMETERS = ('use_sim_time', 'start_type_description_service')  # not the node's
+
+
+_DOUBLE = {b'\x00\x01': struct.Struct('<d'), b'\x00\x00': struct.Struct('>d')}  # CDR LE, BE
+
+
+def float64_value(data: bytes) -> float:
+    """
+    Return the value of a serialized std_msgs/Float64.
+
+    Plain CDR is a 4-byte encapsulation header and the double: reading it takes a tenth of
+    the time of building the message (0.5 against 5 us here); another encoding is
+    deserialized.
+    """
+    double = _DOUBLE.get(bytes(data[:2]))
+    if double is None or len(data) < 12:
+        return deserialize_message(data, Float64).data
+    return double.unpack_from(data, 4)[0]
 
 
 @dataclasses.dataclass
@@ -144,11 +163,12 @@ class ScopeNode(Node):
             self.tilt_topics.append(topic)
         self._subscribed.add(topic)
 
-        def keep(msg: Float64) -> None:
+        def keep(data: bytes) -> None:
             now = time.monotonic() - self.start
+            value = float64_value(data)
             with self._lock:
-                trace.add(now, math.degrees(msg.data))
-        self.create_subscription(Float64, topic, keep, VIEWER_QOS)
+                trace.add(now, math.degrees(value))
+        self.create_subscription(Float64, topic, keep, VIEWER_QOS, raw=True)
 
     def _subscribe_imu(self, topic: str) -> None:
         names = [f'{topic} {channel}' for channel, _ in IMU_CHANNELS]

@@ -3,6 +3,7 @@
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -16,12 +17,13 @@ from minseg_tilt.gyro_estimator import GyroEstimatorNode
 from minseg_tilt.scope_address import is_loopback, port_problem
 from minseg_tilt.scope_controls import control_for, SLIDER_STEPS
 from minseg_tilt.scope_jobs import Calibrator, Recording
-from minseg_tilt.scope_node import ScopeNode
+from minseg_tilt.scope_node import float64_value, ScopeNode
 from minseg_tilt.sim import SimNode, SPECS as SIM_SPECS
 import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from ros_harness import wait_for
 from scope_session import free_port
 from sensor_msgs.msg import Imu
@@ -67,6 +69,14 @@ def test_non_finite_samples_are_counted_not_drawn():
     assert trace.count == 4 and trace.last == 3.0
     assert [v for _, v in trace.render(1.0, 5.0)] == [1.0, 3.0]
     assert Trace().render(1.0, 5.0) == []
+
+
+@pytest.mark.parametrize('value', [0.0, -1.25, math.pi, -math.inf])
+def test_a_serialized_float64_is_read_without_building_the_message(value):
+    data = serialize_message(Float64(data=value))
+    assert float64_value(data) == value
+    big_endian = b'\x00\x00\x00\x00' + struct.pack('>d', value)
+    assert float64_value(big_endian) == value
 
 
 def test_median_interval_is_the_sample_time_despite_jitter_and_repeats():

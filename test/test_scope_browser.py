@@ -94,6 +94,15 @@ def test_the_plots_receive_points_of_every_estimate_the_truth_and_the_imu(page):
     assert '/lab/tilt/complementary:' in counts and ' samples' in counts
 
 
+def test_everything_the_page_loads_comes_from_the_scope_itself(page, session):
+    resources = page.execute_script(
+        'return performance.getEntriesByType("resource").map(entry => entry.name);')
+    assert any('echarts' in url for url in resources), resources
+    outside = [url for url in resources if not url.startswith(session.url)
+               and not url.startswith(session.url.replace('http', 'ws'))]
+    assert outside == []
+
+
 def test_dragging_alpha_sets_the_node_and_the_estimate_follows(page, ros):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
