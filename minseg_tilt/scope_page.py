@@ -92,7 +92,7 @@ class ParameterControl:
         label = control.name + (' (read-only)' if control.read_only else '')
         with ui.column().classes('w-full gap-0'):
             with ui.row().classes('w-full items-center no-wrap'):
-                ui.label(label).classes('w-40 font-mono text-sm').tooltip(
+                ui.label(label).classes('w-44 font-mono text-sm').tooltip(
                     control.description + (f' ({control.constraints})'
                                            if control.constraints else ''))
                 self._build()
@@ -112,7 +112,7 @@ class ParameterControl:
                                         on_change=self._on_slider).classes('grow').props(
                                             f'data-parameter={c.name}')
             hint = f'{c.low:g} ... {c.high:g}' if c.has_range else ''
-            self.entry = ui.number(value=value, format='%.6g').classes('w-32').props(
+            self.entry = ui.number(value=value, format='%.6g').classes('w-36').props(
                 f'dense outlined hide-bottom-space data-parameter={c.name} hint="{hint}"')
             self.entry.on('keydown.enter', self._on_entry)
             self.entry.on('blur', self._on_entry)
@@ -223,6 +223,7 @@ class BodePlot:
                            f'tau = alpha*Ts/(1-alpha) = {tau:.4g} s'
                            + (f', crossover {crossover:.3g} Hz' if math.isfinite(crossover)
                               else ', no crossover below Nyquist'))
+        self.chart.options['xAxis'].update(min=float(frequencies[0]), max=nyquist)
         self.chart.options['series'] = [
             {'name': name, 'type': 'line', 'showSymbol': False,
              'data': [[round(f, 6), round(d, 3)] for f, d in zip(frequencies, _db(magnitude))]}
@@ -250,7 +251,8 @@ class EstimatorCard:
                     'scope-reset')
                 self.status = ui.label('').classes('text-sm scope-reset-status')
             with ui.row().classes('w-full no-wrap items-start'):
-                with ui.column().classes('grow gap-1'):
+                columns = 1 if 'alpha' in estimator.controls else 2  # else beside the Bode plot
+                with ui.grid(columns=columns).classes('grow gap-x-8 gap-y-0'):
                     self.controls = []
                     for name in sorted(estimator.controls):
                         control = estimator.controls[name]
@@ -258,7 +260,7 @@ class EstimatorCard:
                         self.controls.append(ParameterControl(node, estimator, control,
                                                               on_value))
                 if 'alpha' in estimator.controls:
-                    with ui.column().classes('w-1/3'):
+                    with ui.column().classes('w-2/5'):
                         self.bode = BodePlot(node, estimator)
                         self.bode.update()
 
