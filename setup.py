@@ -36,6 +36,7 @@ setup(
             'bode = minseg_tilt.bode:main',
             'pipeline = minseg_tilt.pipeline:main',
             'reindex = minseg_tilt.reindex:main',
+            'scope = minseg_tilt.scope:main',
         ],
     },
 )
