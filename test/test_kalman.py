@@ -285,11 +285,11 @@ def test_growing_memory_gains_start_the_filter_and_hand_over_to_steady_state():
         + 2 * p.gyro_bias_walk / (p.accel_noise_density / p.gravity))))
 
 
-def test_saturated_sample_gets_no_bias_gain_and_trusts_the_accelerometer_more():
+def test_saturated_sample_gets_no_bias_gain():
     c = coefficients(KalmanParams())
     clipped, free = gains(0.01, 0.0, True, 1e6, c), gains(0.01, 0.0, False, 1e6, c)
     assert clipped[1] == 0.0 < free[1]
-    assert clipped[0] > free[0]
+    assert clipped[0] == free[0]   # the missed angle is the clip uncertainty's (step)
 
 
 def test_retuning_live_uses_only_the_new_tuning_from_the_next_sample():

@@ -177,7 +177,6 @@ def coefficients(p: KalmanParams) -> np.ndarray:
     c[kernel.DISTURBANCE_TIME] = p.accel_disturbance_time
     c[kernel.WINDOW] = max(p.disturbance_window, 1e-9)
     c[kernel.SATURATION] = p.gyro_full_scale * SATURATION_FRACTION
-    c[kernel.FULL_SCALE] = p.gyro_full_scale
     c[kernel.GRAVITY] = p.gravity
     c[kernel.ACCEL_BIAS_Y] = p.accel_bias_y
     c[kernel.ACCEL_BIAS_Z] = p.accel_bias_z

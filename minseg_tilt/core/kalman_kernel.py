@@ -75,14 +75,13 @@ REST_FILTER = 7       # T_l, s
 DISTURBANCE_TIME = 8  # T_d, s
 WINDOW = 9            # T_w, s (> 0)
 SATURATION = 10       # rad/s: a gyro axis at or above it is clipped (0 = never)
-FULL_SCALE = 11       # rad/s, the gyro full scale
-GRAVITY = 12          # g, m/s²
-ACCEL_BIAS_Y = 13     # m/s²
-ACCEL_BIAS_Z = 14     # m/s²
-SCALE_ERROR = 15      # σ_s: the gyro's scale-factor and cross-axis error (fraction)
-CLIP_DETECTION = 16   # 1 = find the clipping level from the data when SATURATION is 0
-FOLLOW_TIME = 17      # s: before any rest, b_r follows the learned bias with it (0 = never)
-COEFFICIENT_SIZE = 18
+GRAVITY = 11          # g, m/s²
+ACCEL_BIAS_Y = 12     # m/s²
+ACCEL_BIAS_Z = 13     # m/s²
+SCALE_ERROR = 14      # σ_s: the gyro's scale-factor and cross-axis error (fraction)
+CLIP_DETECTION = 15   # 1 = find the clipping level from the data when SATURATION is 0
+FOLLOW_TIME = 16      # s: before any rest, b_r follows the learned bias with it (0 = never)
+COEFFICIENT_SIZE = 17
 
 
 @njit
@@ -120,8 +119,6 @@ def gains(dt: float, power: float, saturated: bool, count: float,
     disturbance = c[DISTURBANCE_TIME] * max(power - noise / dt, 0.0)
     r = (noise + disturbance) / (c[GRAVITY] * c[GRAVITY])           # rad²·s
     q_g = c[GYRO_NOISE] * c[GYRO_NOISE]                              # rad²/s
-    if saturated:
-        q_g += c[FULL_SCALE] * c[FULL_SCALE] * dt
     angle, bias, reference = steady_gains(dt, q_g, r, c[BIAS_WALK] * c[BIAS_WALK])
     return memory_gains(angle, bias, reference, noise / (noise + disturbance), count, dt,
                         saturated)
@@ -189,7 +186,8 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         rest_gain = max(x[REST_FLOOR], 1.0 / x[REST_COUNT])
         # a rest sample measures the bias with the gyro's per-sample noise N_g²/dt
         noise = c[GYRO_NOISE] * c[GYRO_NOISE] / dt
-        bias_var = bias_var * noise / (bias_var + noise)
+        if bias_var + noise > 0.0:
+            bias_var = bias_var * noise / (bias_var + noise)
     x[BIAS_VAR] = bias_var
     rbx = (1.0 - rest_gain) * x[REST_BIAS] + rest_gain * lgx
     rby = (1.0 - rest_gain) * x[REST_BIAS + 1] + rest_gain * lgy
