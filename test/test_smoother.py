@@ -142,6 +142,24 @@ def test_a_clipped_gyro_stretch_is_carried_by_the_pass_that_has_not_crossed_it()
             < 0.5 * rms_error_deg(result.forward, sim.truth, mask))
 
 
+def test_inside_a_clipped_run_the_angle_is_the_bridge_between_its_ends():
+    sim = simulate(Session('clip', (Hold('flat', 4.0), Move('fast', 0.3, -1.5),
+                                    Hold('down', 4.0))), 100.0, MODEL)
+    result = smooth(sim.t, sim.gyro, sim.accel, CALIBRATED)
+    clipped = np.abs(sim.gyro[:, 0]) >= 0.999 * CALIBRATED.gyro_full_scale
+    run = np.flatnonzero(clipped)
+    assert len(run) > 5 and np.all(np.diff(run) == 1)   # one run of clipped rates
+    before, inside, after = run[0] - 1, run[:-1], run[-1]
+    lam = (sim.t[inside] - sim.t[before]) / (sim.t[after] - sim.t[before])
+    bridge = result.tilt[before] + lam * (result.tilt[after] - result.tilt[before])
+    np.testing.assert_allclose(result.tilt[inside], bridge, atol=1e-12)
+    assert np.all(result.std[inside] > max(result.std[before], result.std[after]))
+    # both passes follow the accelerometer there (tens of degrees off); the bridge a few
+    worst = [np.max(np.abs(wrap_angle(x[inside] - sim.truth[inside])))
+             for x in (result.tilt, result.forward, result.backward)]
+    assert worst[0] < math.radians(8.0) and min(worst[1:]) > 5.0 * worst[0]
+
+
 def test_the_lab_session_is_smoothed_better_than_the_causal_filter():
     sim = simulate(lab_session(), 100.0)
     result = smooth(sim.t, sim.gyro, sim.accel, CALIBRATED)
