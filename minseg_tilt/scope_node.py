@@ -96,6 +96,7 @@ class Estimator:
         self.values: dict[str, Any] = {}
         self.loaded = False  # descriptors and values read
         self.loading = False
+        self.present = True  # in the graph at the last look
         self.version = 0  # bumped on every value change, for the page to refresh
 
 
@@ -138,8 +139,10 @@ class ScopeNode(Node):
             elif 'sensor_msgs/msg/Imu' in types and topic.endswith('/imu/data_raw'):
                 self._subscribe_imu(topic)
         own = self.get_fully_qualified_name()
+        running = set()
         for name, namespace in self.get_node_names_and_namespaces():
             full = namespace.rstrip('/') + '/' + name
+            running.add(full)
             if full == own or not self.in_scope(full):
                 continue
             estimator = self.estimators.get(full)
@@ -147,6 +150,8 @@ class ScopeNode(Node):
                 estimator = self.estimators[full] = Estimator(self, full)
             if estimator is not None and not (estimator.loaded or estimator.loading):
                 self._load(estimator)
+        for name, estimator in self.estimators.items():
+            estimator.present = name in running
 
     def _offers_reset(self, name: str, namespace: str, full: str) -> bool:
         try:

@@ -15,7 +15,8 @@ from minseg_tilt.core.estimators import time_constant
 from minseg_tilt.core.frequency_response import amplitude_responses, crossover_frequency
 from minseg_tilt.scope_controls import Control
 from minseg_tilt.scope_jobs import Calibrator, default_bag_path, Recording
-from minseg_tilt.scope_node import Estimator, IMU_CHANNELS, ScopeNode
+from minseg_tilt.scope_node import (Estimator, IMU_CHANNELS, ScopeNode, SERVICE_TIMEOUT,
+                                    SetResult)
 from nicegui import run, ui
 import numpy as np
 
@@ -162,7 +163,11 @@ class ParameterControl:
     async def apply(self, value: Any) -> None:
         """Set ``value`` on the node; show its reason when refused and what it kept."""
         future = self.node.set_parameter(self.estimator, self.control.name, value)
-        result = await asyncio.wrap_future(future)
+        try:
+            result = await asyncio.wait_for(asyncio.wrap_future(future), SERVICE_TIMEOUT)
+        except asyncio.TimeoutError:
+            result = SetResult(False, f'no answer from the node within {SERVICE_TIMEOUT:g} s',
+                               self.node.value(self.estimator, self.control.name))
         if result.successful:
             self.reason.text = ''
         else:
@@ -247,6 +252,7 @@ class EstimatorCard:
                 f'data-estimator={estimator.name}'):
             with ui.row().classes('w-full items-center'):
                 ui.label(estimator.name).classes('text-lg font-bold')
+                self.presence = ui.label('').classes('text-sm text-negative scope-presence')
                 ui.button('reset', on_click=self.reset).props('outline dense').classes(
                     'scope-reset')
                 self.status = ui.label('').classes('text-sm scope-reset-status')
@@ -270,13 +276,18 @@ class EstimatorCard:
 
     async def reset(self) -> None:
         """Call ``~/reset`` and show the node's answer."""
-        success, message = await asyncio.wrap_future(self.node.reset(self.estimator))
+        try:
+            success, message = await asyncio.wait_for(
+                asyncio.wrap_future(self.node.reset(self.estimator)), SERVICE_TIMEOUT)
+        except asyncio.TimeoutError:
+            success, message = False, f'no answer within {SERVICE_TIMEOUT:g} s'
         self.status.text = f'reset: {message}' if success else f'reset failed: {message}'
         ui.notify(f'{self.estimator.name}: {message}',
                   type='positive' if success else 'negative')
 
     def refresh(self) -> None:
         """Show values changed elsewhere; redraw the Bode plot when Ts moved."""
+        self.presence.text = '' if self.estimator.present else 'not in the ROS graph now'
         if self.estimator.version != self.version:
             self.version = self.estimator.version
             for control in self.controls:

@@ -181,6 +181,18 @@ def test_a_change_made_elsewhere_arrives_through_parameter_events(robot, ros):
     assert estimator.version > version
 
 
+def test_an_estimator_that_leaves_the_graph_is_marked_absent(robot, ros):
+    scope, _ = robot
+    gyro = next(node for node in ros._nodes if node.get_fully_qualified_name()
+                == '/robot/gyro_estimator')
+    ros.executor.remove_node(gyro)
+    ros._nodes.remove(gyro)
+    gyro.destroy_node()
+    estimators = {e.name: e for e in scope.estimator_list()}
+    assert wait_for(lambda: not estimators['/robot/gyro_estimator'].present, 10.0)
+    assert estimators['/robot/complementary_estimator'].present
+
+
 def test_reset_calls_the_estimators_service(robot):
     scope, _ = robot
     assert wait_result(scope.reset(scope.estimator_list()[0])) == (True, 'estimate restarted')

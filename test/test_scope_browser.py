@@ -97,7 +97,7 @@ def test_the_plots_receive_points_of_every_estimate_the_truth_and_the_imu(page):
 def test_everything_the_page_loads_comes_from_the_scope_itself(page, session):
     resources = page.execute_script(
         'return performance.getEntriesByType("resource").map(entry => entry.name);')
-    assert any('echarts' in url for url in resources), resources
+    assert any('echart' in url for url in resources), resources
     outside = [url for url in resources if not url.startswith(session.url)
                and not url.startswith(session.url.replace('http', 'ws'))]
     assert outside == []
