@@ -102,7 +102,9 @@ def main(args: list[str] | None = None) -> None:
     options = parse_arguments(remove_ros_args(argv)[1:])
     problem = port_problem(options.host, options.port)
     if problem is not None:
-        print(f'scope: {problem} (choose another with --port)', file=sys.stderr)
+        hint = 'choose another with --port' if problem.startswith('cannot serve') else \
+            'check --host'
+        print(f'scope: {problem} ({hint})', file=sys.stderr)
         sys.exit(2)
     if not is_loopback(options.host):
         print(f'scope: WARNING: serving on {options.host}: anyone who can reach this address '

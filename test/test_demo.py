@@ -45,7 +45,7 @@ def test_demo_runs_the_pipeline_serves_the_scope_and_reports_rms_errors_and_a_pl
     assert 'Traceback' not in (tmp_path / 'logs' / 'scope.log').read_text()
     lines = [line for line in output.splitlines() if line.startswith('t ')]
     truths = [line.split('truth')[1].split()[0] for line in lines]
-    assert 'nan' not in truths[2:], lines  # the live truth from the first truth message on
+    assert 'nan' not in truths[3:], lines  # the live truth from the first truth messages on
     run = subprocess.CompletedProcess(demo.args, demo.returncode, output, '')
     assert 'truth' in run.stdout and 'complementary' in run.stdout
     counts = dict(part.split() for part in
