@@ -219,10 +219,9 @@ def test_board_reset_restarts_seq_and_clock_but_stamps_and_estimates_continue(ro
     wait_matched(driver, 4)
     frames = [encode_frame(sample(k, start_us=900_000_000)) for k in range(200)]
     frames += [encode_frame(sample(k, start_us=40_000)) for k in range(200)]  # power-on again
-    for k in range(0, 400, 4):
+    for k in range(0, 400, 4):  # paced by delivery, so a loaded machine drops nothing
         board.write(b''.join(frames[k:k + 4]))
-        time.sleep(0.04)  # ~100 Hz, as the board sends
-    assert wait_for(lambda: len(received) >= 400 and all(len(t) >= 400 for t in tilts))
+        assert wait_for(lambda: len(received) >= k + 4 and all(len(t) >= k + 4 for t in tilts))
     stamps = np.array([seconds(m) for m in received])
     assert np.all(np.diff(stamps) > 0)
     assert driver.clock.resets == 1
@@ -305,15 +304,21 @@ def test_stray_publisher_samples_are_skipped_counted_and_leave_the_estimates_rig
     ]
     frames = [encode_frame(sample(k)) for k in range(400)]
     sent = {reason: 0 for _, reason in kinds}
+    def every_node_has(count: int) -> bool:
+        return len(received) == count and all(node.received == count for node in nodes)
+
+    # The strays and the driver's samples come from two publishers, whose relative order DDS
+    # does not keep: each stray is sent once every node has the newest sample, and the next
+    # frames once every node has the stray, so the skip reasons do not depend on the load.
     for k in range(0, 400, 2):
         board.write(frames[k] + frames[k + 1])
-        time.sleep(0.02)
+        assert wait_for(lambda: every_node_has(k + 2 + sum(sent.values())))
         clean = [m for m in list(received) if m.header.frame_id != 'stray']
         if 40 <= k < 360 and clean:
             make, reason = kinds[(k // 2) % len(kinds)]
             publisher.publish(make(seconds(clean[-1])))
             sent[reason] += 1
-    assert wait_for(lambda: sum(n.received for n in nodes) == 3 * (400 + sum(sent.values())))
+            assert wait_for(lambda: every_node_has(k + 2 + sum(sent.values())))
     is_clean = np.array([m.header.frame_id != 'stray' for m in received])
     assert is_clean.sum() == 400
     t, gyro, accel = arrays(received)
