@@ -46,8 +46,9 @@ DEFAULT_TOPICS = ('imu/data_raw', 'tilt/gyro', 'tilt/accel', 'tilt/complementary
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 BAG_VERSION = 9  # the metadata version Jazzy's rosbag2 writes (BagMetadata::version)
 DEFAULT_FLUSH_PERIOD = 1.0  # s between flushes to the disk
-FLUSH_BUDGET = 0.9  # a message is flushed within this share of the period after it came;
-# the rest of the period is left for the write and fsync themselves
+FLUSH_MARGIN = 0.1  # share of the period (at least) left for the flush's write and fsync;
+# more when recent flushes took longer (twice the longest of the last FLUSH_HISTORY)
+FLUSH_HISTORY = 10
 DISCOVERY_PERIOD = 0.2  # s between looks for publishers of the topics not yet subscribed
 PROGRESS_PERIOD = 0.5  # s between progress lines
 SUBSCRIPTION_DEPTH = 1000
@@ -100,9 +101,10 @@ class BagWriter:
     A rosbag2 being written, one connection per topic, by a thread of its own.
 
     Every storage call happens on that thread (sqlite3 connections belong to the thread that
-    made them), so any thread may add topics and write. With ``flush_period`` > 0 s, the
-    flush (write and fsync) that puts a message on disk starts at most
-    ``FLUSH_BUDGET * flush_period`` s after the thread took it; 0 flushes only at ``close``.
+    made them), so any thread may add topics and write. With ``flush_period`` > 0 s, a
+    message is meant to be on disk (written and fsync'ed) ``flush_period`` s after
+    ``write`` was called: the flush starts early enough for the longest recent flush to end
+    in time (:meth:`_flush_margin`); 0 flushes only at ``close``.
     ``close`` drains what is queued, finishes the storage file and writes metadata.yaml.
     """
 
@@ -124,6 +126,7 @@ class BagWriter:
         self.closed = False
         self._written = 0
         self._span_ns: tuple[int, int] | None = None
+        self._oldest_unflushed = 0.0  # monotonic s at which the oldest unflushed write came
         opened = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(opened,), name='bag-writer',
                                         daemon=True)
@@ -167,7 +170,7 @@ class BagWriter:
             if job is _FLUSH:
                 deadline = None
             elif deadline is None and self.flush_period > 0 and self._written > self.kept:
-                deadline = time.monotonic() + FLUSH_BUDGET * self.flush_period
+                deadline = self._oldest_unflushed + self.flush_period - self._flush_margin()
         if self.error is None:
             try:
                 self._writer.close()
@@ -178,6 +181,12 @@ class BagWriter:
                 self._writer.abort()
             except Exception:  # noqa: BLE001, S110 - the first error is the one reported
                 pass
+
+    def _flush_margin(self) -> float:
+        """Return the s kept before a message's due time for its flush to run in."""
+        recent = max(self.flushes[-FLUSH_HISTORY:], default=0.0)
+        return min(max(FLUSH_MARGIN * self.flush_period, 2.0 * recent),
+                   0.5 * self.flush_period)
 
     def flush_soon(self) -> None:
         """Queue a flush (write and fsync) of everything queued before it; any thread."""
@@ -216,9 +225,12 @@ class BagWriter:
         """Queue one serialized message received at ``stamp_ns`` (ns since the epoch)."""
         if self.closed:
             return
+        came = time.monotonic()
 
         def write() -> None:
             self._writer.write(self._connections[topic], stamp_ns, data)
+            if self._written == self.kept:
+                self._oldest_unflushed = came
             self.counts[topic] += 1
             self.data_bytes += len(data)
             self._written += 1

@@ -18,8 +18,8 @@ from sensor_msgs.msg import Imu
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RATE = 1000.0  # Hz, the firmware's fastest stream
-FLUSH_PERIOD = 0.5  # s
-KILL_MOMENTS = random.Random(9).sample(range(600, 2600, 10), 10)  # ms after the first sample
+FLUSH_PERIOD = 1.0  # s, record's default
+KILL_MOMENTS = random.Random(9).sample(range(1100, 3100, 10), 10)  # ms after the first sample
 CASES = [('mcap' if k % 2 else 'sqlite3', ms / 1000.0) for k, ms in enumerate(KILL_MOMENTS)]
 
 
