@@ -230,7 +230,8 @@ def markdown(rows: list, results: dict, count: int, kinds: list[str]) -> str:
     for rule, result in results.items():
         if rule == 'shipped':
             continue
-        folds = '; '.join(_option(p) for p in result['leave-one-kind-out']['picks'])
+        folds = '; '.join(f'{held} out: {_option(p)}' for held, p in zip(
+            sorted(set(kinds)), result['leave-one-kind-out']['picks']))
         lines.append(f'- `{rule}`: on all {count}: {_option(result["picked_on_all"])} '
                      f'(still session {result["still_ratio_of_pick"]:.2f}x the bound); '
                      f'leave-one-kind-out folds: {folds}')
