@@ -1,13 +1,15 @@
 """
 Published orientation filters as tilt estimators: VQF, Fusion (imufusion), ahrs.
 
-Each peer gets its documented defaults and the recording's sample times, and its orientation
+Each peer gets its documented defaults and the recording's sample times (VQF and ahrs'
+complementary filter take one fixed period: the median spacing), and its orientation
 quaternion (sensor to earth, Hamilton, w first, earth z up) is turned into the tilt about the
 sensor's x axis, atan2(u_y, u_z) of the up vector u expressed in the sensor frame.
 """
 
 import math
 
+from datasets import nominal_period
 import numpy as np
 
 
@@ -26,11 +28,6 @@ def tilt_from_quat(quat: np.ndarray) -> np.ndarray:
     """Return atan2(u_y, u_z) (radians) of the up vector for sensor-to-earth quaternions."""
     u = up_vector(quat)
     return np.arctan2(u[:, 1], u[:, 2])
-
-
-def nominal_period(t: np.ndarray) -> float:
-    """Return the median sample spacing (s): the fixed period for peers without per-sample dt."""
-    return float(np.median(np.diff(t)))
 
 
 def sample_periods(t: np.ndarray) -> np.ndarray:
