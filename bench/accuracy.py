@@ -28,7 +28,7 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 from datasets import DataError, is_uniform, load_all, nominal_period  # noqa: E402
-from datasets import resampled  # noqa: E402
+from datasets import resampled, writable_folder  # noqa: E402
 from minseg_tilt.core.estimators import AccelTilt, ComplementaryFilter  # noqa: E402
 from minseg_tilt.core.estimators import EstimatorParams, GyroIntegrator  # noqa: E402
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman  # noqa: E402
@@ -258,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         real = load_all(args.data)
+        writable_folder(args.out)
         config = shipped_config()
         sims = sim_recordings(args.sim_rate)
         scores, throughput, estimates = run(real + sims, config)

@@ -38,7 +38,7 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import accuracy  # noqa: E402
-from datasets import DataError, load_all  # noqa: E402
+from datasets import DataError, load_all, writable_folder  # noqa: E402
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman, warm_up  # noqa: E402
 from minseg_tilt.core.recordings import Recording, score  # noqa: E402
 import numpy as np  # noqa: E402
@@ -145,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         recordings = load_all(args.data)
+        writable_folder(args.out)
         names = [rec.name for rec in recordings]
         kinds = [kind(name) for name in names]
         if len(set(kinds)) < 2:

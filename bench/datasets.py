@@ -70,6 +70,16 @@ def load_all(folder: Path) -> list[Recording]:
     return recordings
 
 
+def writable_folder(folder: Path) -> None:
+    """Create folder if needed; DataError if it cannot be created or written to."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise DataError(f'cannot create {folder}: {error.strerror}') from None
+    if not os.access(folder, os.W_OK):
+        raise DataError(f'cannot write to {folder}')
+
+
 def nominal_period(t: np.ndarray) -> float:
     """Return the median sample spacing (s): what a filter with one fixed Ts is given."""
     return float(np.median(np.diff(t)))

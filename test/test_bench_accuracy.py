@@ -132,3 +132,12 @@ def test_a_rule_is_scored_only_on_what_it_did_not_pick_on():
 def test_worse_than_the_best_peer_means_by_more_than_a_tenth_of_a_degree_or_15_percent(
         value, best, worse):
     assert crossval.is_worse(value, best) is worse
+
+
+def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_path, capsys):
+    blocker = tmp_path / 'file'
+    blocker.write_text('')
+    write_recording(tmp_path / 'data' / 'r.csv', n=300)
+    assert accuracy.main(['--data', str(tmp_path / 'data'), '--out', str(blocker / 'o')]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith('accuracy: cannot create') and err.count('\n') == 1
