@@ -310,9 +310,10 @@ class Tools:
                 with ui.row().classes('items-center'):
                     self.duration = ui.number('seconds', value=5.0, min=0.5, max=120.0,
                                               format='%.3g').classes('w-24')
-                    self.measure_button = ui.button('measure', on_click=self.measure)
+                    self.measure_button = ui.button('measure', on_click=self.measure).classes(
+                        'scope-measure')
                     self.apply_button = ui.button('apply to the estimators',
-                                                  on_click=self.apply)
+                                                  on_click=self.apply).classes('scope-apply')
                 self.progress = ui.linear_progress(value=0.0, show_value=False)
                 self.result = ui.label('').classes('font-mono text-xs whitespace-pre '
                                                    'scope-calibration')

@@ -80,8 +80,10 @@ class SimulatedSession:
         self.processes['pipeline'] = self._spawn(
             'pipeline', ['--ros-args', *ns, '-p', f'port:={link}', '-p', 'reconnect_period:=0.2',
                          '-p', f'nominal_rate:={rate}'])
+        # a robot lying still (with the lab's 70-count gyro bias), so calibrate can measure
         self.processes['sim'] = self._spawn(
-            'sim', ['--ros-args', *ns, '-p', f'link:={link}', '-p', f'rate:={rate}'])
+            'sim', ['--ros-args', *ns, '-p', f'link:={link}', '-p', f'rate:={rate}',
+                    '-p', 'session:=still', '-p', 'still_duration:=3600.0'])
         self.processes['scope'] = self._spawn(
             'scope', ['--port', str(self.port), '--namespace', namespace, *scope_args])
 

@@ -71,6 +71,13 @@ def type_into(element, text: str) -> None:
     element.send_keys(text, Keys.ENTER)
 
 
+def text(page, css: str) -> str:
+    """Return the text of the first element matching ``css`` now ('' when there is none)."""
+    return page.execute_script(
+        'const element = document.querySelector(arguments[0]);'
+        'return element ? element.innerText : "";', css)
+
+
 def series_lengths(page, chart_class: str) -> dict[str, int]:
     """Return the number of points of each series the ECharts plot in the browser holds."""
     return page.execute_script(
@@ -126,27 +133,25 @@ def test_dragging_alpha_sets_the_node_and_the_estimate_follows(page, ros):
     assert wait_for(lambda: len(estimates['complementary']) > 50, 10.0)
     accel = {round(v, 9) for v in estimates['accel']}
     assert sum(round(v, 9) in accel for v in estimates['complementary'][5:45]) >= 38
-    tau = page.find_element(By.CSS_SELECTOR, f'{CARD} .scope-tau').text
+    tau = text(page, f'{CARD} .scope-tau')
     ts = float(re.search(r'Ts = ([0-9.e-]+) s', tau).group(1))
     assert tau.startswith('alpha = 0, ') and ts == pytest.approx(0.02, rel=0.02), tau
     assert 'tau = alpha*Ts/(1-alpha) = 0 s' in tau
     type_into(alpha_entry(page), '0.98')
     assert wait_for(lambda: ros.get_parameters(COMPLEMENTARY, ['alpha']) == [0.98], 10.0)
-    assert wait_for(lambda: page.find_element(By.CSS_SELECTOR, f'{CARD} .scope-tau').text
-                    .startswith('alpha = 0.98, '), 10.0)
-    tau = page.find_element(By.CSS_SELECTOR, f'{CARD} .scope-tau').text
+    assert wait_for(lambda: text(page, f'{CARD} .scope-tau').startswith('alpha = 0.98, '), 10.0)
+    tau = text(page, f'{CARD} .scope-tau')
     ts = float(re.search(r'Ts = ([0-9.e-]+) s', tau).group(1))
     shown = float(re.search(r'tau = alpha\*Ts/\(1-alpha\) = ([0-9.e-]+) s', tau).group(1))
     assert shown == pytest.approx(0.98 * ts / 0.02, rel=1e-3), tau
 
 
 def test_an_out_of_range_entry_shows_the_nodes_reason_and_keeps_the_old_value(page, ros):
-    from selenium.webdriver.common.by import By
     before = ros.get_parameters(COMPLEMENTARY, ['alpha'])
     type_into(alpha_entry(page), '1.5')
-    reason = page.find_element(By.CSS_SELECTOR, f'{CARD} .scope-reason[data-parameter=alpha]')
-    assert wait_for(lambda: 'refused' in reason.text, 10.0)
-    assert 'Parameter alpha out of range' in reason.text, reason.text
+    reason = f'{CARD} .scope-reason[data-parameter=alpha]'
+    assert wait_for(lambda: 'refused' in text(page, reason), 10.0)
+    assert 'Parameter alpha out of range' in text(page, reason), text(page, reason)
     assert ros.get_parameters(COMPLEMENTARY, ['alpha']) == before
     assert wait_for(lambda: float(alpha_entry(page).get_attribute('value')) == before[0], 10.0)
 
@@ -162,8 +167,26 @@ def test_a_change_made_elsewhere_shows_up_on_the_page(page, ros):
 def test_reset_answers_on_the_page(page):
     from selenium.webdriver.common.by import By
     page.find_element(By.CSS_SELECTOR, f'{CARD} .scope-reset').click()
-    status = page.find_element(By.CSS_SELECTOR, f'{CARD} .scope-reset-status')
-    assert wait_for(lambda: status.text == 'reset: estimate restarted', 10.0), status.text
+    status = f'{CARD} .scope-reset-status'
+    assert wait_for(lambda: text(page, status) == 'reset: estimate restarted', 10.0), \
+        text(page, status)
+
+
+def test_calibrate_shows_progress_then_the_values_and_applies_them_on_a_click(page, ros):
+    from selenium.webdriver.common.by import By
+    card = page.find_element(By.CSS_SELECTOR, '.scope-calibrate')
+    type_into(card.find_element(By.CSS_SELECTOR, 'input'), '4')
+    card.find_element(By.CSS_SELECTOR, '.scope-measure').click()
+    result = '.scope-calibrate .scope-calibration'
+    assert wait_for(lambda: text(page, result).startswith('listening'), 10.0), \
+        text(page, result)
+    assert wait_for(lambda: 'gyro x bias' in text(page, result), 60.0), text(page, result)
+    assert ros.get_parameters(COMPLEMENTARY, ['gyro_bias']) == [0.0]  # not before the click
+    page.find_element(By.CSS_SELECTOR, '.scope-calibrate .scope-apply').click()
+    assert wait_for(lambda: f'{COMPLEMENTARY}: gyro_bias 0.000000 -> ' in text(page, result),
+                    30.0), text(page, result)
+    bias = ros.get_parameters(COMPLEMENTARY, ['gyro_bias'])[0]
+    assert abs(bias * 7509.87 - 70.0) < 3.0  # the sim's 70 counts at 250 deg/s
 
 
 def test_unplugging_the_board_turns_the_drivers_status_red_with_its_message(page, ros):
@@ -188,12 +211,12 @@ def test_record_starts_and_stops_a_bag_shown_with_its_path(page, session):
     type_into(path_entry, 'page_bag')
     button = card.find_element(By.CSS_SELECTOR, '.scope-record-button')
     button.click()
-    status = card.find_element(By.CSS_SELECTOR, '.scope-record-status')
+    status = '.scope-record .scope-record-status'
     bag = pathlib.Path(session.work) / 'page_bag'
-    assert wait_for(lambda: str(bag) in status.text and 'MiB' in status.text, 30.0), \
-        status.text
+    assert wait_for(lambda: str(bag) in text(page, status) and 'MiB' in text(page, status),
+                    30.0), text(page, status)
     time.sleep(2.0)
-    button.click()
-    assert wait_for(lambda: 'closed' in status.text, 30.0), status.text
+    page.find_element(By.CSS_SELECTOR, '.scope-record .scope-record-button').click()
+    assert wait_for(lambda: 'closed' in text(page, status), 30.0), text(page, status)
     assert (bag / 'metadata.yaml').is_file()
     assert 'imu/data_raw' in (bag / 'metadata.yaml').read_text()
