@@ -207,9 +207,10 @@ class ScopeNode(Node):
     def render(self, names: list[str], window: float) -> dict[str, list]:
         """Return each named trace's last ``window`` s as [[t - now, value], ...] (t in s)."""
         now = self.now()
-        with self._lock:
-            rendered = {name: self.traces[name].render(now, window)
-                        for name in names if name in self.traces}
+        with self._lock:  # copy under the lock, the samples keep coming meanwhile
+            copies = {name: self.traces[name].snapshot() for name in names
+                      if name in self.traces}
+        rendered = {name: copy.render(now, window) for name, copy in copies.items()}
         for points in rendered.values():
             for point in points:
                 point[0] = round(point[0] - now, 4)

@@ -7,7 +7,6 @@ longest window. :meth:`Trace.render` re-buckets the last window to the number of
 a plot can show. Times are in s on any monotonic clock; values in the stream's unit.
 """
 
-from collections import deque
 import math
 
 import numpy as np
@@ -24,8 +23,9 @@ class Trace:
         if not (bucket > 0.0 and span >= bucket):
             raise ValueError(f'need 0 < bucket <= span, got bucket {bucket}, span {span}')
         self.bucket = bucket
-        self._closed: deque[tuple[float, float, float]] = deque(
-            maxlen=int(math.ceil(span / bucket)) + 1)
+        self._ring = np.empty((int(math.ceil(span / bucket)) + 1, 3))  # closed buckets
+        self._size = 0  # buckets in the ring
+        self._next = 0  # where the next closed bucket goes
         self._open: list[float] | None = None  # [start, min, max] of the bucket being filled
         self.count = 0  # samples added (finite or not), for a rate or a test
         self.last = math.nan  # the latest finite value
@@ -44,15 +44,28 @@ class Trace:
                 current[2] = value
             return
         if current is not None:
-            self._closed.append((current[0], current[1], current[2]))
+            self._ring[self._next] = current
+            self._next = (self._next + 1) % self._ring.shape[0]
+            self._size = min(self._size + 1, self._ring.shape[0])
         self._open = [t, value, value]
 
     def buckets(self) -> np.ndarray:
         """Return every bucket kept, oldest first, as an (N, 3) array of t, min, max."""
-        rows = list(self._closed)
-        if self._open is not None:
-            rows.append(tuple(self._open))
-        return np.array(rows, dtype=float).reshape(-1, 3)
+        if self._size < self._ring.shape[0]:
+            closed = self._ring[:self._size]
+        else:
+            closed = np.concatenate((self._ring[self._next:], self._ring[:self._next]))
+        if self._open is None:
+            return closed.copy()
+        return np.concatenate((closed, np.array([self._open])))
+
+    def snapshot(self) -> 'Trace':
+        """Return a copy of the buckets kept (cheap: one array), to render while adding."""
+        copy = Trace.__new__(Trace)
+        copy.bucket, copy.count, copy.last = self.bucket, self.count, self.last
+        copy._ring = self.buckets()
+        copy._size, copy._next, copy._open = copy._ring.shape[0], 0, None
+        return copy
 
     def render(self, now: float, window: float, points: int = SCREEN_POINTS) -> list:
         """
