@@ -38,7 +38,7 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import accuracy  # noqa: E402
-from datasets import DataError, load_all  # noqa: E402
+from datasets import DataError, load_all, writable_folder  # noqa: E402
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman, warm_up  # noqa: E402
 from minseg_tilt.core.recordings import Recording, score  # noqa: E402
 import numpy as np  # noqa: E402
@@ -145,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         recordings = load_all(args.data)
+        writable_folder(args.out)
         names = [rec.name for rec in recordings]
         kinds = [kind(name) for name in names]
         if len(set(kinds)) < 2:
@@ -230,7 +231,8 @@ def markdown(rows: list, results: dict, count: int, kinds: list[str]) -> str:
     for rule, result in results.items():
         if rule == 'shipped':
             continue
-        folds = '; '.join(_option(p) for p in result['leave-one-kind-out']['picks'])
+        folds = '; '.join(f'{held} out: {_option(p)}' for held, p in zip(
+            sorted(set(kinds)), result['leave-one-kind-out']['picks']))
         lines.append(f'- `{rule}`: on all {count}: {_option(result["picked_on_all"])} '
                      f'(still session {result["still_ratio_of_pick"]:.2f}x the bound); '
                      f'leave-one-kind-out folds: {folds}')
