@@ -61,7 +61,8 @@ KALMAN_SPECS = (
          'any rest (MPU-6050 datasheet zero-rate tolerance: 20 deg/s); a rest measures it',
          'rad/s', KALMAN_RANGES['gyro_bias_sigma']),
     Spec('gyro_full_scale', _DEFAULTS.gyro_full_scale, 'Gyro full scale: a reading at it is '
-         'clipped and not trusted (Task 7); 0 disables the check', 'rad/s',
+         'clipped, a lower bound of the rate (Task 7); 0 = not known (gyro_clip_detection '
+         'then finds it, or nothing is taken as clipped)', 'rad/s',
          KALMAN_RANGES['gyro_full_scale']),
     Spec('gyro_clip_detection', _DEFAULTS.gyro_clip_detection, 'With gyro_full_scale 0: '
          'take three identical readings in a row at the largest rate seen (above 125 deg/s) '

@@ -120,7 +120,7 @@ KALMAN_RANGES = {
     'disturbance_window': (0.0, 100.0),        # s
     'gyro_scale_error': (0.0, 1.0),            # fraction; 0 = bias always observable
     'gyro_bias_sigma': (0.0, 35.0),            # rad/s
-    'gyro_full_scale': (0.0, 100.0),           # rad/s; 0 = no saturation check
+    'gyro_full_scale': (0.0, 100.0),           # rad/s; 0 = not known
     'gravity': (1.0, 100.0),                   # m/s²
     'gyro_bias': (-35.0, 35.0),                # rad/s, initial x bias
     'accel_bias_y': (-160.0, 160.0),           # m/s²
@@ -147,7 +147,7 @@ class KalmanParams:
     disturbance_window: float = 1.0                            # s, T_w
     gyro_scale_error: float = MPU6050_GYRO_SCALE_ERROR         # σ_s, fraction of the rate
     gyro_bias_sigma: float = MPU6050_GYRO_BIAS_TOLERANCE       # rad/s, σ_b0
-    gyro_full_scale: float = MPU6050_GYRO_FULL_SCALE           # rad/s; 0 = never saturated
+    gyro_full_scale: float = MPU6050_GYRO_FULL_SCALE           # rad/s; 0 = not known
     gyro_clip_detection: bool = True   # with gyro_full_scale 0: find the clipping level
     gravity: float = STANDARD_GRAVITY                          # m/s², g
     gyro_bias: float = 0.0        # rad/s, the x bias the filter starts from (lab Prep. 8)
