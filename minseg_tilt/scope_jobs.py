@@ -8,6 +8,7 @@ command closes it. A calibration is the ``calibrate`` command's measurement
 on a node added to the scope's executor for the time it listens.
 """
 
+from collections import deque
 import dataclasses
 import os
 import pathlib
@@ -23,6 +24,7 @@ from minseg_tilt.core.calibration import (calibrate, Calibration, CalibrationErr
 from minseg_tilt.core.scaling import accel_counts_per_m_s2, gyro_counts_per_rad_s
 
 STOP_TIMEOUT = 10.0  # s a recorder has to close its bag after SIGINT
+LINES_KEPT = 100  # of the recorder's output
 GYRO_FULL_SCALE_DPS = 250  # the driver's defaults, to show the calibration in counts too
 ACCEL_FULL_SCALE_G = 4
 
@@ -32,7 +34,7 @@ class Recording:
 
     def __init__(self, path: pathlib.Path, ros_args: list[str] | None = None) -> None:
         self.path = path.resolve()
-        self.lines: list[str] = []
+        self.lines: deque[str] = deque(maxlen=LINES_KEPT)  # progress, then the summary
         self._process = subprocess.Popen(
             [sys.executable, '-m', 'minseg_tilt.record', '-o', str(self.path),
              *(['--ros-args', *ros_args] if ros_args else [])],
@@ -44,7 +46,7 @@ class Recording:
     def _read(self) -> None:
         text = ''
         stream = self._process.stdout
-        while chunk := stream.read1(4096) if hasattr(stream, 'read1') else stream.read(1):
+        while chunk := stream.read1(4096):
             text += chunk.decode(errors='replace')
             *complete, text = text.replace('\r', '\n').split('\n')
             self.lines.extend(line.strip() for line in complete if line.strip())
