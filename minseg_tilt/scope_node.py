@@ -65,6 +65,12 @@ def float64_value(data: bytes) -> float:
     return double.unpack_from(data, 4)[0]
 
 
+def is_tilt_topic(topic: str) -> bool:
+    """Return whether ``topic`` is ``<namespace>/tilt/<name>``: an angle (not e.g. a bias)."""
+    parent, _, leaf = topic.rpartition('/')
+    return bool(leaf) and (parent == '/tilt' or parent.endswith('/tilt'))
+
+
 @dataclasses.dataclass
 class Diagnostic:
     """The latest status of one ``/diagnostics`` name: level 0 OK, 1 WARN, 2 ERROR, 3 STALE."""
@@ -134,7 +140,7 @@ class ScopeNode(Node):
         for topic, types in self.get_topic_names_and_types():
             if topic in self._subscribed or not self.in_scope(topic):
                 continue
-            if 'std_msgs/msg/Float64' in types and '/tilt/' in topic:
+            if 'std_msgs/msg/Float64' in types and is_tilt_topic(topic):
                 self._subscribe_tilt(topic)
             elif 'sensor_msgs/msg/Imu' in types and topic.endswith('/imu/data_raw'):
                 self._subscribe_imu(topic)

@@ -17,7 +17,7 @@ from minseg_tilt.gyro_estimator import GyroEstimatorNode
 from minseg_tilt.scope_address import is_loopback, port_problem
 from minseg_tilt.scope_controls import control_for, SLIDER_STEPS
 from minseg_tilt.scope_jobs import Calibrator, Recording
-from minseg_tilt.scope_node import float64_value, ScopeNode
+from minseg_tilt.scope_node import float64_value, is_tilt_topic, ScopeNode
 from minseg_tilt.sim import SimNode, SPECS as SIM_SPECS
 import numpy as np
 import pytest
@@ -77,6 +77,14 @@ def test_a_serialized_float64_is_read_without_building_the_message(value):
     assert float64_value(data) == value
     big_endian = b'\x00\x00\x00\x00' + struct.pack('>d', value)
     assert float64_value(big_endian) == value
+
+
+@pytest.mark.parametrize('topic, angle', [
+    ('/tilt/gyro', True), ('/robot/tilt/complementary', True), ('/tilt/truth', True),
+    ('/tilt/kalman/gyro_bias', False), ('/tilt', False), ('/robot/tilted/x', False),
+    ('/imu/data_raw', False)])
+def test_only_tilt_angles_go_on_the_angle_plot(topic, angle):
+    assert is_tilt_topic(topic) is angle
 
 
 def test_median_interval_is_the_sample_time_despite_jitter_and_repeats():
