@@ -126,8 +126,9 @@ def test_dragging_alpha_sets_the_node_and_the_estimate_follows(page, ros):
         to_left_end - to_left_end // 2, 0).release().perform()
     assert wait_for(lambda: ros.get_parameters(COMPLEMENTARY, ['alpha']) == [0.0], 10.0)
     assert wait_for(lambda: alpha_entry(page).get_attribute('value') == '0', 10.0)
+    time.sleep(1.0)  # the sets of the drag all answered: the node keeps the last one
+    assert ros.get_parameters(COMPLEMENTARY, ['alpha']) == [0.0]
     # alpha = 0 is the accelerometer angle alone (eq. 3.2): the estimate is now theta_a
-    time.sleep(0.5)
     for kept in estimates.values():
         kept.clear()
     assert wait_for(lambda: len(estimates['complementary']) > 50, 10.0)
