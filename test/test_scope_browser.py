@@ -21,7 +21,7 @@ COMPLEMENTARY = '/lab/complementary_estimator'
 CARD = f'[data-estimator="{COMPLEMENTARY}"]'
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture(scope='session')
 def chromium():
     """Install Chromium when missing (as root); skip with the reason when that fails."""
     reason = ensure_chromium()
