@@ -304,6 +304,7 @@ def test_stray_publisher_samples_are_skipped_counted_and_leave_the_estimates_rig
     ]
     frames = [encode_frame(sample(k)) for k in range(400)]
     sent = {reason: 0 for _, reason in kinds}
+
     def every_node_has(count: int) -> bool:
         return len(received) == count and all(node.received == count for node in nodes)
 
