@@ -3,13 +3,12 @@
 import math
 from pathlib import Path
 
-from minseg_tilt.core import smoother
 from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman
 from minseg_tilt.core.recordings import find_recordings, load_recording, score
 from minseg_tilt.core.recordings import rms_error_deg, score_mask
 from minseg_tilt.core.simulation import Hold, lab_session, Move, SensorModel, Session
-from minseg_tilt.core.simulation import simulate, still_session
+from minseg_tilt.core.simulation import simulate, still_session, Sway
 from minseg_tilt.core.smoother import loop_variance, recovery, smooth, steady_state
 from minseg_tilt.core.smoother import within_two_sigma
 import numpy as np
@@ -92,13 +91,38 @@ def test_skipped_samples_are_nan_in_both_outputs_and_every_other_sample_is_estim
     assert np.all(np.isfinite(result.backward[~skipped]))
 
 
-def test_when_the_filter_keeps_other_samples_the_backward_pass_follows_it(monkeypatch):
-    sim = still_sim(seconds=10.0)
-    expected = smooth(sim.t, sim.gyro, sim.accel)
-    monkeypatch.setattr(smoother, '_kept', lambda t, gyro, accel, p: np.arange(0, len(t), 2))
-    result = smooth(sim.t, sim.gyro, sim.accel)
-    np.testing.assert_array_equal(result.tilt, expected.tilt)
-    np.testing.assert_array_equal(result.std, expected.std)
+def test_the_forward_pass_is_the_causal_filter_to_the_last_bit_and_the_backward_follows_it():
+    first, second = still_sim(seconds=10.0, angle=0.0), still_sim(seconds=5.0, angle=-1.0)
+    t = np.concatenate([first.t, second.t + 20.0])
+    gyro = np.concatenate([first.gyro, second.gyro])
+    accel = np.concatenate([first.accel, second.accel])
+    gyro[100, 1] = np.nan
+    accel[200] = 0.0
+    t[300] = t[299]           # duplicate stamp
+    result = smooth(t, gyro, accel, KalmanParams())
+    np.testing.assert_array_equal(result.forward, TiltKalman.batch(t, gyro, accel))
+    # the backward pass estimates no sample the forward one skips
+    assert not np.any(np.isfinite(result.backward) & np.isnan(result.forward))
+
+
+def test_a_pass_that_never_rested_gives_way_to_one_that_did():
+    # still, then swaying to the end: only the forward pass measures the gyro bias at rest;
+    # the backward one learns it from the motion, weighted down by the gyro's scale error
+    session = Session('rest then sway', (Hold('flat', 10.0),
+                                         Sway('sway', 40.0, 0.8, 0.2, 2.0),
+                                         Sway('sway', 20.0, 0.8, 0.23, 2.0)))
+    sim = simulate(session, 100.0, SensorModel(accel_offset_counts=(0.0, 0.0, 0.0)))
+    result = smooth(sim.t, sim.gyro, sim.accel, KalmanParams())
+    late = sim.t > 30.0
+    errors = {name: rms_error_deg(values, sim.truth, late) for name, values in (
+        ('smoothed', result.tilt), ('forward', result.forward),
+        ('backward', result.backward),
+        ('mean', wrap_angle(result.forward + 0.5 * wrap_angle(result.backward
+                                                              - result.forward))))}
+    assert errors['backward'] > 1.5 * errors['forward']
+    # both passes share the sway's accelerometer error: the smoother follows the forward one
+    assert errors['smoothed'] < 0.9 * errors['mean']
+    assert errors['smoothed'] < 1.1 * errors['forward']
 
 
 def test_a_gap_is_not_smoothed_across():

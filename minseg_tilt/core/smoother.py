@@ -26,17 +26,33 @@ model in closed form, as the filter's gains do:
   above;
 
 so where one pass has just started or has just come out of a clipped stretch the other
-carries the estimate. Inside a run of clipped samples neither pass knows the rotation: there
-the smoothed angle is the Brownian bridge between the smoothed angles at the run's two ends
-(its mean is the linear interpolation in time), the exact smoother of a random-walk angle
-whose rate is unknown.
+carries the estimate. The filter's adaptive parts are not in that per-axis model, and the
+time-reversed recording does not give them the mirror image of the forward pass: a pass
+that starts in motion has measured no bias at rest yet. Each pass's own state says so, read
+from the kernel after every sample (:func:`run_pass`), and adds to its variance (its
+"drift", :func:`_drift_variances`):
+
+* what it does not know of the gyro bias, P_b·m/(P_b + m): P_b the kernel's rest-measured
+  bias variance, m = σ_s²·⟨|ω|²⟩ what motion tells (the scale error the filter weighs its
+  motion learning against), sized by the passes' bias disagreement ⟨(b_b − b_f)²⟩ (the
+  variance of the sum of two independent errors) and turned into angle by 1/k₁²;
+* the lag of its accelerometer pre-filter, (T_f·(b_x − b_r,x))², which turns with the rest
+  bias b_r while the learned bias b already knows better (a pass that never rested).
+
+So a pass that has not rested gives way to one that has (BROAD 05: its window ends in
+motion). Inside a run of clipped samples neither pass knows the rotation: there the
+smoothed angle is the Brownian bridge between the smoothed angles at the run's two ends (its
+mean is the linear interpolation in time), the exact smoother of a random-walk angle whose
+rate is unknown.
 
 The datasheet noise figures give the variance's shape, not its size: motion and a real
 sensor's errors are far larger than white noise of density N_a. The size is measured from
 the data by covariance matching on the one quantity whose variance the model predicts
 without a truth, the disagreement d = wrap(θ_b − θ_f), of variance P_f + P_b: the model's
 variances are scaled by c = ⟨d²⟩/⟨P_f + P_b⟩ averaged over CONSISTENCY_WINDOW filter time
-constants 1/k₁ about each sample, and never below the datasheet (c ≥ 1). An error the two
+constants 1/k₁ about each sample, and never below the datasheet (c ≥ 1); the drift
+terms are added to the scaled variances (d² is not reduced by them: where one pass's drift
+explains d the other's σ stays conservative, since d then says nothing of it). An error the two
 passes share does not show in d: the accelerometer's disturbance (motion, taps, vibration)
 both see around the sample. For it the variance gets the model's own smoothed variance for
 white accelerometer noise of the power the data show, the residual ε = θ_a − θ (θ_a =
@@ -45,23 +61,34 @@ the loop's Lyapunov variance (:func:`loop_variance`). Where the disturbance is w
 counted twice (σ is then conservative); a wrong accelerometer offset, a scale error or a
 timing error of the reference is in neither term.
 
+A gyro whose full scale is not configured (gyro_full_scale 0) has its clipping level
+found once over the whole recording (:func:`recording_clip_level`) for both passes: the
+filter's causal search would let the reversed pass, whose past differs, find a level where
+the gyro never clipped.
+
 Both passes see exactly the samples the forward filter keeps (finite, non-zero
 acceleration, a usable stamp: :mod:`minseg_tilt.core.timing`), so gaps, non-positive steps
 and non-finite samples are handled as the filter handles them; a sample neither pass
 estimates is NaN in both outputs.
 """
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 import math
 
+from minseg_tilt.core import kalman_kernel as kernel
+from minseg_tilt.core.compiled import COMPILED, njit
 from minseg_tilt.core.estimators import wrap_angle
-from minseg_tilt.core.kalman import KalmanParams, TiltKalman
+from minseg_tilt.core.kalman import coefficients, initial_state, KALMAN_RANGES
+from minseg_tilt.core.kalman import KalmanParams
 from minseg_tilt.core.scaling import SATURATION_FRACTION
 from minseg_tilt.core.timing import classify_steps, Step
 import numpy as np
 
 CONSISTENCY_WINDOW = 10.0  # filter time constants 1/k₁ over which ⟨d²⟩ is averaged
+TINY = np.finfo(float).tiny
+BIAS_X = kernel.B                 # the kernel state's learned x bias, rad/s
+BIAS_VARIANCE = kernel.BIAS_VAR   # and its P_b, rad²/s²
+REST_BIAS_X = kernel.REST_BIAS    # the x rest bias b_r, rad/s
 
 
 @dataclass(frozen=True)
@@ -180,53 +207,57 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     gyro = np.asarray(gyro, dtype=float)
     accel = np.asarray(accel, dtype=float)
     n = len(t)
-    # the two passes run at once; the backward one on the samples the forward one keeps by
-    # the rules of the README (checked below: if the filter kept others, it runs again)
-    kept = _kept(t, gyro, accel, p)
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        running = pool.submit(TiltKalman.batch, t, gyro, accel, p)
-        backward_kept = _backward_pass(t, gyro, accel, kept, p)
-        forward = running.result()
-    if not np.array_equal(np.flatnonzero(np.isfinite(forward)), kept):
-        kept = np.flatnonzero(np.isfinite(forward))
-        backward_kept = _backward_pass(t, gyro, accel, kept, p)
+    forward = np.full(n, np.nan)
     backward = np.full(n, np.nan)
     tilt = np.full(n, np.nan)
     std = np.full(n, np.nan)
+    used = _usable(t, gyro, accel, p)
+    p = recording_clip_level(gyro[used], p)
+    ahead = run_pass(t[used], gyro[used], accel[used], p)
+    # the backward pass runs on the samples the forward one estimates
+    finite = np.isfinite(ahead.tilt)
+    kept = used[finite]
     if len(kept) == 0:
         return Smoothed(tilt, std, forward, backward)
-    backward[kept] = backward_kept
-    seed, last, dt = _stretches(t[kept], p)
-    rate = gyro[kept]
+    ahead = PassRun(*(values[finite] for values in (ahead.tilt, ahead.bias, ahead.bias_var,
+                                                    ahead.rest_bias)))
+    forward[kept] = ahead.tilt
+    tk, rate, a = t[kept], gyro[kept], accel[kept]
+    seed, last, dt = _stretches(tk, p)
     rate_back = _step_rates(rate, last)
     reverse = slice(None, None, -1)
+    behind = run_pass(-tk[reverse], -rate_back[reverse], a[reverse],
+                      replace(p, gyro_bias=-p.gyro_bias))
+    backward_kept = behind.tilt[reverse]
+    backward[kept] = backward_kept
     clipped_f = _clipped(rate, p)
     clipped_b = _clipped(rate_back, p)
     clock = np.cumsum(dt)
-    variance_f = pass_variance(_counts(seed), _since(clipped_f, clock), dt, p)
+    model_f = pass_variance(_counts(seed), _since(clipped_f, clock), dt, p)
     # the backward pass starts at the last sample of each stretch (or the first finite one
     # before it: a pass that meets a gap skips the sample there)
-    finite_b = np.isfinite(backward_kept)
-    start_b = finite_b & ~np.append(finite_b[1:] & ~last[:-1], False)
-    variance_b = pass_variance(_counts(start_b[reverse])[reverse],
-                               _since(clipped_b[reverse], clock[-1] - clock[reverse])[reverse],
-                               dt, p)
-    both = finite_b
-    variance_b = np.where(both, variance_b, variance_f)   # a stand-in where there is none
-    disagreement = np.where(both, wrap_angle(backward_kept - forward[kept]), 0.0)
+    both = np.isfinite(backward_kept)
+    start_b = both & ~np.append(both[1:] & ~last[:-1], False)
+    model_b = pass_variance(_counts(start_b[reverse])[reverse],
+                            _since(clipped_b[reverse], clock[-1] - clock[reverse])[reverse],
+                            dt, p)
+    model_b = np.where(both, model_b, model_f)   # a stand-in where there is none
     _, k1 = steady_state(p)
     half_width = max(1, int(round(0.5 * CONSISTENCY_WINDOW / k1 / float(np.median(dt)))))
-    scale = _window_mean(disagreement ** 2, np.where(both, variance_f + variance_b, 0.0),
-                         half_width)
+    drift_f, drift_b = _drift_variances(ahead, behind, rate, rate_back, both, half_width, p)
+    disagreement = np.where(both, wrap_angle(backward_kept - ahead.tilt), 0.0)
+    # covariance matching on the disagreement (module docstring)
+    excess = _window_mean(np.where(both, disagreement ** 2, 0.0),
+                          np.where(both, model_f + model_b, 0.0), half_width)
     scale = np.where(_window_mean(both.astype(float), np.ones(len(kept)), half_width) > 0.0,
-                     np.maximum(scale, 1.0), 1.0)
+                     np.maximum(excess, 1.0), 1.0)
+    variance_f = scale * model_f + drift_f
+    variance_b = scale * model_b + drift_b
     weight_b = np.where(both, variance_f / (variance_f + variance_b), 0.0)
-    combined = scale * np.where(both, variance_f * variance_b / (variance_f + variance_b),
-                                variance_f)
-    tilt_kept = wrap_angle(forward[kept] + weight_b * disagreement)
+    combined = np.where(both, variance_f * variance_b / (variance_f + variance_b), variance_f)
+    tilt_kept = wrap_angle(ahead.tilt + weight_b * disagreement)
     _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, p)
     # the accelerometer's disturbance as the model sees it: white, of the residual's power
-    a = accel[kept]
     residual = wrap_angle(np.arctan2(a[:, 1] - p.accel_bias_y, a[:, 2] - p.accel_bias_z)
                           - tilt_kept)
     power = _window_mean(residual ** 2, np.ones(len(kept)), half_width) * dt   # rad²·s
@@ -236,20 +267,126 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     return Smoothed(tilt, std, forward, backward)
 
 
-def _kept(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, p: KalmanParams) -> np.ndarray:
-    """
-    Return the indices of the samples the causal filter uses (README: bad samples).
+@dataclass(frozen=True)
+class PassRun:
+    """One run of the causal filter: tilt (rad), x biases (rad/s), rest bias variance."""
 
-    Finite stamp and readings, not an all-zero specific force (less the offsets), and a
-    stamp :func:`minseg_tilt.core.timing.classify_steps` integrates or restarts on.
+    tilt: np.ndarray        # (N,) rad, NaN where the filter skips the sample
+    bias: np.ndarray        # (N,) rad/s, the learned x gyro bias b_x after the sample
+    bias_var: np.ndarray    # (N,) rad²/s², P_b: what no rest has told of the bias
+    rest_bias: np.ndarray   # (N,) rad/s, the rest bias b_r,x the pre-filter turns with
+
+
+def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
+             params: KalmanParams) -> PassRun:
     """
-    if len(t) == 0:
-        return np.zeros(0, dtype=int)
+    Run the causal filter over finite, non-zero samples and return its per-sample figures.
+
+    The tilt is ``TiltKalman.batch``'s to the last bit (the same kernel on the same steps,
+    NaN where a stamp is not integrated); the bias and P_b are read from the kernel's state
+    after each sample.
+    """
+    n = len(t)
+    steps, dt = classify_steps(t, params.sample_time, params.max_gap)
+    used = np.flatnonzero(steps <= Step.RESTART)
+    out = [np.full(n, np.nan) for _ in range(4)]
+    if len(used) == 0:
+        return PassRun(*out)
+    x, c = initial_state(params), coefficients(params)
+    if not COMPILED:
+        x, c = x.tolist(), c.tolist()
+    figures = [np.empty(len(used)) for _ in range(4)]
+    _run(x, c, steps[used] == Step.OK, dt[used], np.ascontiguousarray(gyro[used]),
+         np.ascontiguousarray(accel[used]), *figures)
+    for target, values in zip(out, figures):
+        target[used] = values
+    return PassRun(*out)
+
+
+@njit
+def _run(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias) -> None:
+    """Run the kernel's step over every sample; write θ (rad), b_x (rad/s), P_b and b_r,x."""
+    for i in range(len(dt)):
+        angle[i] = kernel.step(x, c, ok[i], dt[i], gyro[i, 0], gyro[i, 1], gyro[i, 2],
+                               accel[i, 0], accel[i, 1], accel[i, 2])
+        bias[i] = x[BIAS_X]
+        bias_var[i] = x[BIAS_VARIANCE]
+        rest_bias[i] = x[REST_BIAS_X]
+
+
+def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams:
+    """
+    Return the parameters with the clipping level of the whole recording, gyro (N, 3) rad/s.
+
+    With ``gyro_full_scale`` 0 the causal filter finds a clipping level as it goes: three
+    identical readings in a row at the largest |ω| an axis has read so far, above 125 °/s.
+    So far is not the whole recording, and the time-reversed pass has a different past:
+    three equal readings at the peak of its first seconds would clip a gyro that never
+    clipped (BROAD 32). Both passes take the rule over the whole recording instead: an
+    axis clips at its largest |ω| if it reads it three times in a row; the lowest such
+    level is the full scale, and without one the gyro never clips.
+    """
+    if params.gyro_full_scale > 0.0 or not params.gyro_clip_detection:
+        return params
+    levels = []
+    for axis in np.abs(gyro).T:
+        peak = float(np.max(axis, initial=0.0))
+        at_peak = np.concatenate([[0], (axis == peak).astype(np.int8), [0]])
+        edges = np.flatnonzero(np.diff(at_peak))
+        if peak >= kernel.MIN_FULL_SCALE and np.any(edges[1::2] - edges[::2] >= kernel.CLIP_RUN):
+            levels.append(peak)
+    full_scale = 0.0
+    if levels:   # the kernel clips at full scale·SATURATION_FRACTION: not above the level
+        full_scale = min(levels) / SATURATION_FRACTION
+        while full_scale * SATURATION_FRACTION > min(levels):
+            full_scale = math.nextafter(full_scale, 0.0)
+        full_scale = min(full_scale, KALMAN_RANGES['gyro_full_scale'][1])
+    return replace(params, gyro_full_scale=full_scale, gyro_clip_detection=False)
+
+
+def _drift_variances(ahead: PassRun, behind: PassRun, rate: np.ndarray,
+                     rate_back: np.ndarray, both: np.ndarray, half_width: int,
+                     p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return each pass's angle variance (rad²) from what it does not know of the gyro bias.
+
+    A pass's bias error δb drives its angle error through the loop by about δb/k₁. What it
+    does not know of the bias has the shape P_b·m/(P_b + m): P_b (rest measurements, the
+    kernel's own) combined with what motion tells, m = σ_s²·⟨|ω|²⟩ (the scale error the
+    filter weighs its motion learning against). Its size is matched to the passes' bias
+    disagreement Δb = b_b − b_f, of variance the sum of the two (they are independent).
+    """
+    _, k1 = steady_state(p)
+    reverse = slice(None, None, -1)
+    motion = p.gyro_scale_error ** 2 * _window_mean(np.sum(rate ** 2, axis=1),
+                                                    np.ones(len(rate)), half_width)
+    bias_var_b = behind.bias_var[reverse]
+    shapes = []
+    for bias_var in (ahead.bias_var, bias_var_b):
+        total = bias_var + motion
+        shapes.append(np.where(total > 0.0, bias_var * motion / np.maximum(total, TINY), 0.0))
+    # the backward pass runs on −ω: its bias is −b
+    gap = np.where(both, -behind.bias[reverse] - ahead.bias, 0.0)
+    spread = np.where(both, shapes[0] + np.where(both, shapes[1], 0.0), 0.0)
+    size = _window_mean(gap ** 2, spread, half_width)
+    size = np.where(_window_mean(spread, np.ones(len(rate)), half_width) > 0.0, size, 0.0)
+    # the pre-filter turns with ω − b_r: it lags the up direction by T_f·(b − b_r)
+    lags = (ahead.bias - ahead.rest_bias, behind.bias[reverse] - behind.rest_bias[reverse])
+    return tuple(size * shape / (k1 * k1) + np.nan_to_num(p.accel_lowpass_time * lag) ** 2
+                 for shape, lag in zip(shapes, lags))
+
+
+def _usable(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
+            p: KalmanParams) -> np.ndarray:
+    """
+    Return the indices of the samples the causal filter reads (README: bad samples).
+
+    Finite stamp and readings, and not an all-zero specific force (less the offsets); which
+    of them it integrates or restarts on is for its step rules (:func:`run_pass`).
+    """
     a = accel - np.array([0.0, p.accel_bias_y, p.accel_bias_z])
     finite = np.isfinite(t) & np.all(np.isfinite(gyro), 1) & np.all(np.isfinite(accel), 1)
-    used = np.flatnonzero(finite & np.any(a != 0.0, axis=1))
-    steps, _ = classify_steps(t[used], p.sample_time, p.max_gap)
-    return used[steps <= Step.RESTART]
+    return np.flatnonzero(finite & np.any(a != 0.0, axis=1))
 
 
 def _stretches(t: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -274,19 +411,6 @@ def _stretches(t: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, 
 def _step_rates(rate: np.ndarray, last: np.ndarray) -> np.ndarray:
     """Return the rate (rad/s) of the step from kept sample k + 1 back to k: ω(k + 1)."""
     return np.where(last[:, None], rate, np.roll(rate, -1, axis=0))
-
-
-def _backward_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, kept: np.ndarray,
-                   p: KalmanParams) -> np.ndarray:
-    """Return the filter's tilt (rad) run time-reversed over the kept samples, in time order."""
-    if len(kept) == 0:
-        return np.zeros(0)
-    tk = t[kept]
-    _, last, _ = _stretches(tk, p)
-    rate_back = _step_rates(gyro[kept], last)
-    reverse = slice(None, None, -1)
-    return TiltKalman.batch(-tk[reverse], -rate_back[reverse], accel[kept][reverse],
-                            replace(p, gyro_bias=-p.gyro_bias))[reverse]
 
 
 def _bridge(tilt: np.ndarray, variance: np.ndarray, clipped: np.ndarray, stretch: np.ndarray,
