@@ -3,10 +3,12 @@
 import math
 from pathlib import Path
 
+from minseg_tilt.core import smoother
 from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman
 from minseg_tilt.core.recordings import find_recordings, load_recording, score
 from minseg_tilt.core.recordings import rms_error_deg, score_mask
+from minseg_tilt.core.scaling import SATURATION_FRACTION
 from minseg_tilt.core.simulation import Hold, lab_session, Move, SensorModel, Session
 from minseg_tilt.core.simulation import simulate, still_session, Sway
 from minseg_tilt.core.smoother import loop_variance, recovery, smooth, steady_state
@@ -217,3 +219,48 @@ def test_on_every_shared_recording_the_smoother_beats_its_forward_pass():
         rec = load_recording(path)
         result = smooth(rec.t, rec.gyro, rec.accel, params)
         assert score(rec, result.tilt) < score(rec, result.forward), rec.name
+
+
+def test_the_clipping_level_is_found_over_the_whole_recording_for_both_passes():
+    rate, n = 100.0, 2000
+    t = np.arange(n) / rate
+    omega = 2.0 * np.sin(2.0 * math.pi * 0.5 * t)
+    omega[500:503] = 3.0             # three equal readings at an early peak: no clipping
+    omega[1500:1503] = 4.0           # the recording's largest |ω|, never three in a row
+    omega[1501] = 3.9
+    params = KalmanParams(gyro_full_scale=0.0)
+    found = smoother.recording_clip_level(np.column_stack([omega, omega, omega]), params)
+    assert found.gyro_full_scale == 0.0 and not found.gyro_clip_detection
+    omega[1500:1504] = 4.0           # now it reads its largest |ω| four times in a row
+    gyro = np.column_stack([np.zeros(n), omega, np.zeros(n)])
+    found = smoother.recording_clip_level(gyro, params)
+    assert found.gyro_full_scale * SATURATION_FRACTION == pytest.approx(4.0, rel=1e-12)
+    assert found.gyro_full_scale * SATURATION_FRACTION <= 4.0
+    assert not found.gyro_clip_detection
+    # a configured full scale, or no detection asked for, is left as it is
+    assert smoother.recording_clip_level(gyro, KalmanParams()) == KalmanParams()
+    manual = KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=False)
+    assert smoother.recording_clip_level(gyro, manual) == manual
+
+
+def test_a_reversed_pass_does_not_find_a_clipping_level_the_recording_does_not_have():
+    # the gyro's fastest stretch comes first; near the end, three equal readings at a rate
+    # below it: read backwards, causally, that is the largest |ω| so far, a clipping level
+    rate, n = 100.0, 3000
+    t = np.arange(n) / rate
+    omega = np.where(t < 10.0, 3.0 * np.sin(2.0 * math.pi * 0.3 * t), 0.0)
+    omega[2500:2503] = 2.5
+    omega[2503:2506] = -2.5
+    angle = np.concatenate([[0.0], np.cumsum(omega[1:] / rate)])
+    gyro = np.column_stack([omega, np.zeros(n), np.zeros(n)])
+    accel = 9.80665 * np.column_stack([np.zeros(n), np.sin(angle), np.cos(angle)])
+    accel[:, 1] += 3.0 * np.sin(2.0 * math.pi * 1.3 * t)   # shaking: the gyro is worth more
+    params = KalmanParams(gyro_full_scale=0.0)
+    reverse = slice(None, None, -1)
+    causal_backward = TiltKalman.batch(-t[reverse], -np.roll(gyro, -1, axis=0)[reverse],
+                                       accel[reverse], params)[reverse]
+    result = smooth(t, gyro, accel, params)
+    np.testing.assert_array_equal(result.forward, TiltKalman.batch(t, gyro, accel, params))
+    after = (t > 10.0) & (t < 25.0)   # after the false level, in the reversed pass's time
+    causal = rms_error_deg(causal_backward, angle, after)
+    assert rms_error_deg(result.backward, angle, after) < 0.5 * causal
