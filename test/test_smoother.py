@@ -264,3 +264,30 @@ def test_a_reversed_pass_does_not_find_a_clipping_level_the_recording_does_not_h
     after = (t > 10.0) & (t < 25.0)   # after the false level, in the reversed pass's time
     causal = rms_error_deg(causal_backward, angle, after)
     assert rms_error_deg(result.backward, angle, after) < 0.5 * causal
+
+
+PLAIN_PYTHON = """
+import sys
+sys.modules['numba'] = None          # as if numba were not installed
+import numpy as np
+from minseg_tilt.core.compiled import COMPILED
+from minseg_tilt.core.smoother import smooth
+data = np.load(sys.argv[1])
+result = smooth(data['t'], data['gyro'], data['accel'])
+np.savez(sys.argv[2], tilt=result.tilt, std=result.std, compiled=COMPILED)
+"""
+
+
+def test_without_numba_the_smoother_gives_the_same_numbers(tmp_path):
+    import subprocess
+    import sys
+    sim = simulate(Session('sway', (Hold('flat', 3.0), Sway('sway', 8.0, 0.5, 0.4, 1.0))),
+                   100.0, MODEL)
+    np.savez(tmp_path / 'in.npz', t=sim.t, gyro=sim.gyro, accel=sim.accel)
+    subprocess.run([sys.executable, '-c', PLAIN_PYTHON, str(tmp_path / 'in.npz'),
+                    str(tmp_path / 'out.npz')], check=True, cwd=Path(__file__).parents[1])
+    out = np.load(tmp_path / 'out.npz')
+    assert not out['compiled']
+    result = smooth(sim.t, sim.gyro, sim.accel)
+    np.testing.assert_allclose(out['tilt'], result.tilt, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out['std'], result.std, rtol=0, atol=1e-12)
