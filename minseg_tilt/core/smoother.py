@@ -97,7 +97,7 @@ class Smoothed:
 
     tilt: np.ndarray       # (N,) rad, NaN where no pass estimates the sample
     std: np.ndarray        # (N,) rad, 1 sigma
-    forward: np.ndarray    # (N,) rad, the causal filter's estimate
+    forward: np.ndarray    # (N,) rad, the causal filter's estimate (recording_clip_level)
     backward: np.ndarray   # (N,) rad, the time-reversed filter's estimate
 
 
@@ -244,7 +244,7 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     model_b = np.where(both, model_b, model_f)   # a stand-in where there is none
     _, k1 = steady_state(p)
     half_width = max(1, int(round(0.5 * CONSISTENCY_WINDOW / k1 / float(np.median(dt)))))
-    drift_f, drift_b = _drift_variances(ahead, behind, rate, rate_back, both, half_width, p)
+    drift_f, drift_b = _drift_variances(ahead, behind, rate, both, half_width, p)
     disagreement = np.where(both, wrap_angle(backward_kept - ahead.tilt), 0.0)
     # covariance matching on the disagreement (module docstring)
     excess = _window_mean(np.where(both, disagreement ** 2, 0.0),
@@ -344,30 +344,32 @@ def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams
     return replace(params, gyro_full_scale=full_scale, gyro_clip_detection=False)
 
 
-def _drift_variances(ahead: PassRun, behind: PassRun, rate: np.ndarray,
-                     rate_back: np.ndarray, both: np.ndarray, half_width: int,
-                     p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+def _drift_variances(ahead: PassRun, behind: PassRun, rate: np.ndarray, both: np.ndarray,
+                     half_width: int, p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
     """
-    Return each pass's angle variance (rad²) from what it does not know of the gyro bias.
+    Return each pass's angle variance (rad²) from its bias errors, in time order.
 
-    A pass's bias error δb drives its angle error through the loop by about δb/k₁. What it
-    does not know of the bias has the shape P_b·m/(P_b + m): P_b (rest measurements, the
-    kernel's own) combined with what motion tells, m = σ_s²·⟨|ω|²⟩ (the scale error the
-    filter weighs its motion learning against). Its size is matched to the passes' bias
-    disagreement Δb = b_b − b_f, of variance the sum of the two (they are independent).
+    ``behind`` is the backward pass in its own (reversed) order, ``rate`` (N, 3) rad/s the
+    gyro, ``both`` True where both passes estimate the sample. A pass's bias error δb drives
+    its angle error through the loop by about δb/k₁. What it does not know of the bias has
+    the shape P_b·m/(P_b + m): P_b (rest measurements, the kernel's own) combined with what
+    motion tells, m = σ_s²·⟨|ω|²⟩ (the scale error the filter weighs its motion learning
+    against). Its size is matched to the passes' bias disagreement Δb = b_b − b_f, of
+    variance the sum of the two (they are independent). Added: the pre-filter's lag behind
+    the up direction, T_f·(b_x − b_r,x), while the rest bias has not caught up.
     """
     _, k1 = steady_state(p)
     reverse = slice(None, None, -1)
     motion = p.gyro_scale_error ** 2 * _window_mean(np.sum(rate ** 2, axis=1),
                                                     np.ones(len(rate)), half_width)
-    bias_var_b = behind.bias_var[reverse]
+    bias_var_b = np.where(both, behind.bias_var[reverse], 0.0)
     shapes = []
     for bias_var in (ahead.bias_var, bias_var_b):
         total = bias_var + motion
         shapes.append(np.where(total > 0.0, bias_var * motion / np.maximum(total, TINY), 0.0))
     # the backward pass runs on −ω: its bias is −b
     gap = np.where(both, -behind.bias[reverse] - ahead.bias, 0.0)
-    spread = np.where(both, shapes[0] + np.where(both, shapes[1], 0.0), 0.0)
+    spread = np.where(both, shapes[0] + shapes[1], 0.0)
     size = _window_mean(gap ** 2, spread, half_width)
     size = np.where(_window_mean(spread, np.ones(len(rate)), half_width) > 0.0, size, 0.0)
     # the pre-filter turns with ω − b_r: it lags the up direction by T_f·(b − b_r)
