@@ -8,8 +8,9 @@ from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman
 from minseg_tilt.core.recordings import find_recordings, load_recording, score
 from minseg_tilt.core.recordings import rms_error_deg, score_mask
+from minseg_tilt.core.scaling import SATURATION_FRACTION
 from minseg_tilt.core.simulation import Hold, lab_session, Move, SensorModel, Session
-from minseg_tilt.core.simulation import simulate, still_session
+from minseg_tilt.core.simulation import simulate, still_session, Sway
 from minseg_tilt.core.smoother import loop_variance, recovery, smooth, steady_state
 from minseg_tilt.core.smoother import within_two_sigma
 import numpy as np
@@ -92,13 +93,38 @@ def test_skipped_samples_are_nan_in_both_outputs_and_every_other_sample_is_estim
     assert np.all(np.isfinite(result.backward[~skipped]))
 
 
-def test_when_the_filter_keeps_other_samples_the_backward_pass_follows_it(monkeypatch):
-    sim = still_sim(seconds=10.0)
-    expected = smooth(sim.t, sim.gyro, sim.accel)
-    monkeypatch.setattr(smoother, '_kept', lambda t, gyro, accel, p: np.arange(0, len(t), 2))
-    result = smooth(sim.t, sim.gyro, sim.accel)
-    np.testing.assert_array_equal(result.tilt, expected.tilt)
-    np.testing.assert_array_equal(result.std, expected.std)
+def test_the_forward_pass_is_the_causal_filter_to_the_last_bit_and_the_backward_follows_it():
+    first, second = still_sim(seconds=10.0, angle=0.0), still_sim(seconds=5.0, angle=-1.0)
+    t = np.concatenate([first.t, second.t + 20.0])
+    gyro = np.concatenate([first.gyro, second.gyro])
+    accel = np.concatenate([first.accel, second.accel])
+    gyro[100, 1] = np.nan
+    accel[200] = 0.0
+    t[300] = t[299]           # duplicate stamp
+    result = smooth(t, gyro, accel, KalmanParams())
+    np.testing.assert_array_equal(result.forward, TiltKalman.batch(t, gyro, accel))
+    # the backward pass estimates no sample the forward one skips
+    assert not np.any(np.isfinite(result.backward) & np.isnan(result.forward))
+
+
+def test_a_pass_that_never_rested_gives_way_to_one_that_did():
+    # still, then swaying to the end: only the forward pass measures the gyro bias at rest;
+    # the backward one learns it from the motion, weighted down by the gyro's scale error
+    session = Session('rest then sway', (Hold('flat', 10.0),
+                                         Sway('sway', 40.0, 0.8, 0.2, 2.0),
+                                         Sway('sway', 20.0, 0.8, 0.23, 2.0)))
+    sim = simulate(session, 100.0, SensorModel(accel_offset_counts=(0.0, 0.0, 0.0)))
+    result = smooth(sim.t, sim.gyro, sim.accel, KalmanParams())
+    late = sim.t > 30.0
+    errors = {name: rms_error_deg(values, sim.truth, late) for name, values in (
+        ('smoothed', result.tilt), ('forward', result.forward),
+        ('backward', result.backward),
+        ('mean', wrap_angle(result.forward + 0.5 * wrap_angle(result.backward
+                                                              - result.forward))))}
+    assert errors['backward'] > 1.5 * errors['forward']
+    # both passes share the sway's accelerometer error: the smoother follows the forward one
+    assert errors['smoothed'] < 0.9 * errors['mean']
+    assert errors['smoothed'] < 1.1 * errors['forward']
 
 
 def test_a_gap_is_not_smoothed_across():
@@ -193,3 +219,75 @@ def test_on_every_shared_recording_the_smoother_beats_its_forward_pass():
         rec = load_recording(path)
         result = smooth(rec.t, rec.gyro, rec.accel, params)
         assert score(rec, result.tilt) < score(rec, result.forward), rec.name
+
+
+def test_the_clipping_level_is_found_over_the_whole_recording_for_both_passes():
+    rate, n = 100.0, 2000
+    t = np.arange(n) / rate
+    omega = 2.0 * np.sin(2.0 * math.pi * 0.5 * t)
+    omega[500:503] = 3.0             # three equal readings at an early peak: no clipping
+    omega[1500:1503] = 4.0           # the recording's largest |ω|, never three in a row
+    omega[1501] = 3.9
+    params = KalmanParams(gyro_full_scale=0.0)
+    found = smoother.recording_clip_level(np.column_stack([omega, omega, omega]), params)
+    assert found.gyro_full_scale == 0.0 and not found.gyro_clip_detection
+    omega[1500:1504] = 4.0           # now it reads its largest |ω| four times in a row
+    gyro = np.column_stack([np.zeros(n), omega, np.zeros(n)])
+    found = smoother.recording_clip_level(gyro, params)
+    assert found.gyro_full_scale * SATURATION_FRACTION == pytest.approx(4.0, rel=1e-12)
+    assert found.gyro_full_scale * SATURATION_FRACTION <= 4.0
+    assert not found.gyro_clip_detection
+    # a configured full scale, or no detection asked for, is left as it is
+    assert smoother.recording_clip_level(gyro, KalmanParams()) == KalmanParams()
+    manual = KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=False)
+    assert smoother.recording_clip_level(gyro, manual) == manual
+
+
+def test_a_reversed_pass_does_not_find_a_clipping_level_the_recording_does_not_have():
+    # the gyro's fastest stretch comes first; near the end, three equal readings at a rate
+    # below it: read backwards, causally, that is the largest |ω| so far, a clipping level
+    rate, n = 100.0, 3000
+    t = np.arange(n) / rate
+    omega = np.where(t < 10.0, 3.0 * np.sin(2.0 * math.pi * 0.3 * t), 0.0)
+    omega[2500:2503] = 2.5
+    omega[2503:2506] = -2.5
+    angle = np.concatenate([[0.0], np.cumsum(omega[1:] / rate)])
+    gyro = np.column_stack([omega, np.zeros(n), np.zeros(n)])
+    accel = 9.80665 * np.column_stack([np.zeros(n), np.sin(angle), np.cos(angle)])
+    accel[:, 1] += 3.0 * np.sin(2.0 * math.pi * 1.3 * t)   # shaking: the gyro is worth more
+    params = KalmanParams(gyro_full_scale=0.0)
+    reverse = slice(None, None, -1)
+    causal_backward = TiltKalman.batch(-t[reverse], -np.roll(gyro, -1, axis=0)[reverse],
+                                       accel[reverse], params)[reverse]
+    result = smooth(t, gyro, accel, params)
+    np.testing.assert_array_equal(result.forward, TiltKalman.batch(t, gyro, accel, params))
+    after = (t > 10.0) & (t < 25.0)   # after the false level, in the reversed pass's time
+    causal = rms_error_deg(causal_backward, angle, after)
+    assert rms_error_deg(result.backward, angle, after) < 0.5 * causal
+
+
+PLAIN_PYTHON = """
+import sys
+sys.modules['numba'] = None          # as if numba were not installed
+import numpy as np
+from minseg_tilt.core.compiled import COMPILED
+from minseg_tilt.core.smoother import smooth
+data = np.load(sys.argv[1])
+result = smooth(data['t'], data['gyro'], data['accel'])
+np.savez(sys.argv[2], tilt=result.tilt, std=result.std, compiled=COMPILED)
+"""
+
+
+def test_without_numba_the_smoother_gives_the_same_numbers(tmp_path):
+    import subprocess
+    import sys
+    sim = simulate(Session('sway', (Hold('flat', 3.0), Sway('sway', 8.0, 0.5, 0.4, 1.0))),
+                   100.0, MODEL)
+    np.savez(tmp_path / 'in.npz', t=sim.t, gyro=sim.gyro, accel=sim.accel)
+    subprocess.run([sys.executable, '-c', PLAIN_PYTHON, str(tmp_path / 'in.npz'),
+                    str(tmp_path / 'out.npz')], check=True, cwd=Path(__file__).parents[1])
+    out = np.load(tmp_path / 'out.npz')
+    assert not out['compiled']
+    result = smooth(sim.t, sim.gyro, sim.accel)
+    np.testing.assert_allclose(out['tilt'], result.tilt, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out['std'], result.std, rtol=0, atol=1e-12)
