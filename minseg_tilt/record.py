@@ -46,9 +46,10 @@ DEFAULT_TOPICS = ('imu/data_raw', 'tilt/gyro', 'tilt/accel', 'tilt/complementary
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 BAG_VERSION = 9  # the metadata version Jazzy's rosbag2 writes (BagMetadata::version)
 DEFAULT_FLUSH_PERIOD = 1.0  # s between flushes to the disk
-FLUSH_MARGIN = 0.1  # share of the period (at least) left for the flush's write and fsync;
-# more when recent flushes took longer (twice the longest of the last FLUSH_HISTORY)
-FLUSH_HISTORY = 10
+# A message is flushed at most this share of the period after it was received; the rest of
+# the period is left for its time in DDS before the recorder got it and for the flush's own
+# write and fsync, both of which grow on a loaded machine.
+FLUSH_SHARE = 0.5
 DISCOVERY_PERIOD = 0.2  # s between looks for publishers of the topics not yet subscribed
 PROGRESS_PERIOD = 0.5  # s between progress lines
 SUBSCRIPTION_DEPTH = 1000
@@ -102,9 +103,9 @@ class BagWriter:
 
     Every storage call happens on that thread (sqlite3 connections belong to the thread that
     made them), so any thread may add topics and write. With ``flush_period`` > 0 s, a
-    message is meant to be on disk (written and fsync'ed) ``flush_period`` s after
-    ``write`` was called: the flush starts early enough for the longest recent flush to end
-    in time (:meth:`_flush_margin`); 0 flushes only at ``close``.
+    message is meant to be on disk (written and fsync'ed) ``flush_period`` s after it was
+    published: its flush starts ``FLUSH_SHARE`` of the period after ``write`` was called, the
+    rest is left for its delivery and the flush itself; 0 flushes only at ``close``.
     ``close`` drains what is queued, finishes the storage file and writes metadata.yaml.
     """
 
@@ -170,7 +171,7 @@ class BagWriter:
             if job is _FLUSH:
                 deadline = None
             elif deadline is None and self.flush_period > 0 and self._written > self.kept:
-                deadline = self._oldest_unflushed + self.flush_period - self._flush_margin()
+                deadline = self._oldest_unflushed + FLUSH_SHARE * self.flush_period
         if self.error is None:
             try:
                 self._writer.close()
@@ -181,12 +182,6 @@ class BagWriter:
                 self._writer.abort()
             except Exception:  # noqa: BLE001, S110 - the first error is the one reported
                 pass
-
-    def _flush_margin(self) -> float:
-        """Return the s kept before a message's due time for its flush to run in."""
-        recent = max(self.flushes[-FLUSH_HISTORY:], default=0.0)
-        return min(max(FLUSH_MARGIN * self.flush_period, 2.0 * recent),
-                   0.5 * self.flush_period)
 
     def flush_soon(self) -> None:
         """Queue a flush (write and fsync) of everything queued before it; any thread."""
