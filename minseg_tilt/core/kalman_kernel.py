@@ -106,10 +106,10 @@ def gains(dt: float, power: float, saturated: bool, count: float,
     """
     Return (g₁, g₂, k_ref) for a step dt (s), disturbance power s (m²/s⁴), sample count n.
 
-    g₁ and g₂ (1/s) are the gains of the angle and the bias, k_ref the gain of the
-    bias-free reference stage (:func:`steady_gains`). Until the steady state takes over,
-    the growing-memory gains of a constant angle and bias, 2(2n − 1)/(n(n + 1)) and
-    6/(n(n + 1)·dt), are used (:func:`memory_gains`), weighted down by the same
+    g₁ (no unit) and g₂ (1/s) are the gains of the angle and the bias, k_ref (no unit) the
+    gain of the bias-free reference stage (:func:`steady_gains`). Until the steady state
+    takes over, the growing-memory gains of a constant angle and bias, 2(2n − 1)/(n(n + 1))
+    and 6/(n(n + 1)·dt), are used (:func:`memory_gains`), weighted down by the same
     disturbance factor as the accelerometer noise. A saturated sample gets no bias gain.
     """
     if dt <= 0.0:
