@@ -17,6 +17,7 @@ import json
 import math
 import pathlib
 import sys
+from typing import Callable, TextIO
 
 from minseg_tilt.bag_recovery import (describe, pending, recover, RecoveryError,
                                       SIDE_FILES, storage_files)
@@ -91,7 +92,8 @@ def align_by_order(reference_ns: np.ndarray, times_ns: np.ndarray, values: np.nd
 
 
 def read_bag(path: pathlib.Path, imu_topic: str = IMU_TOPIC,
-             truth_topic: str = TRUTH_TOPIC, warn=None) -> SessionData:
+             truth_topic: str = TRUTH_TOPIC, warn: Callable[[str], None] | None = None
+             ) -> SessionData:
     """
     Return the session in a rosbag2 folder (or a single .mcap/.db3 file).
 
@@ -127,7 +129,6 @@ def read_bag(path: pathlib.Path, imu_topic: str = IMU_TOPIC,
                     and not (path / 'metadata.yaml').exists() else ' (its SQLite -journal '
                     'or -wal beside it)')
         topics, messages = _recovered(path, imu_topic, 'an incomplete bag' + unclosed, warn)
-    messages = [m for m in messages if _wanted(m[0], m[1], imu_topic)]
     if topics.get(imu_topic, IMU_TYPE) != IMU_TYPE:
         raise InputError(f'{path}: {imu_topic} is a {topics[imu_topic]}, not a {IMU_TYPE}')
     if imu_topic not in topics:
@@ -218,7 +219,7 @@ def read_csv(path: pathlib.Path) -> SessionData:
                        movement=recording.columns.get(MOVEMENT_COLUMN))
 
 
-def parse_value(text: str):
+def parse_value(text: str) -> object:
     """Return a ``-p name:=value`` value as YAML reads it (1.0 float, 1 int, true bool)."""
     return yaml.safe_load(text)
 
@@ -540,7 +541,7 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
     return options
 
 
-def run(options: argparse.Namespace, out=sys.stdout) -> int:
+def run(options: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     """Analyse as ``options`` say; print the report; return the exit code."""
     source = pathlib.Path(options.csv or options.bag)
     data = (read_csv(source) if options.csv else
@@ -571,6 +572,10 @@ def main(args: list[str] | None = None) -> None:
         code = run(options)
     except InputError as error:
         print(f'analyze: {error}', file=sys.stderr)
+        code = 1
+    except OSError as error:  # the input or the output folder cannot be read or written
+        print(f'analyze: {error.filename or options.bag or options.csv}: '
+              f'{error.strerror or error}', file=sys.stderr)
         code = 1
     sys.exit(code)
 

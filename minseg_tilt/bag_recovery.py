@@ -252,11 +252,16 @@ def recover_sqlite3(path: pathlib.Path, keep: Callable[[Topic], bool] | None = N
             for side in sides:
                 shutil.copyfile(path.with_name(path.name + side),
                                 database.with_name(database.name + side))
-            uri = f'file:{database}'
+            uri = database.as_uri()
         else:
             database = path
-            uri = f'file:{path}?mode=ro&immutable=1'
-        connection = sqlite3.connect(uri, uri=True)
+            uri = path.absolute().as_uri() + '?mode=ro&immutable=1'
+        try:
+            # as_uri escapes a '#' or '?' of the path, which would end the file name
+            connection = sqlite3.connect(uri, uri=True)
+        except sqlite3.Error as error:
+            raise RecoveryError(f'{path.name}: the database cannot be opened ({error})'
+                                ) from None
         try:
             # a cut file holds fewer pages than its header says: read what is there
             connection.execute('PRAGMA writable_schema = ON')
@@ -327,10 +332,13 @@ def _read_sqlite3(connection: sqlite3.Connection, path: pathlib.Path,
                 msgdef=msgdef, msgdef_encoding=encoding)
     except sqlite3.DatabaseError as error:
         raise RecoveryError(f'{path.name}: the topics cannot be read ({error})') from None
-    cursor = connection.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id')
+    cursor = None
     damaged = ''
     while not damaged:
         try:
+            if cursor is None:  # execute reads the first row: a damaged first page fails
+                cursor = connection.execute(
+                    'SELECT topic_id, timestamp, data FROM messages ORDER BY id')
             row = cursor.fetchone()  # one by one: a failing batch would lose its good rows
         except sqlite3.DatabaseError as error:
             damaged = f'unreadable after message {collected.count} ({error})'

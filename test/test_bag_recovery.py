@@ -5,11 +5,12 @@ import json
 import pathlib
 import random
 import signal
+import sqlite3
 import subprocess
 import sys
 
 from mcap.reader import make_reader
-from minseg_tilt.analyze import InputError, parse_arguments, run
+from minseg_tilt.analyze import InputError, main, parse_arguments, run
 from minseg_tilt.bag_recovery import recover, RecoveryError
 from minseg_tilt.core.stamps import unusable_stamps
 from minseg_tilt.record import BagWriter
@@ -291,3 +292,56 @@ def test_a_killed_wal_mode_db3_keeps_its_committed_messages(tmp_path):
     (recovery,) = recover(bag)
     assert [m.data for m in recovery.messages] == [imu_bytes(k) for k in range(400)]
     assert (bag / 'bag.db3-wal').read_bytes() == wal  # replayed on a copy only
+
+
+@pytest.mark.parametrize('name', ['run#1.db3', 'run?x=1.db3', 'a%20b.db3'])
+@pytest.mark.parametrize('cut', [0, 10])
+def test_a_db3_named_with_uri_characters_is_read_without_creating_other_files(
+        tmp_path, name, cut):
+    write_session(tmp_path / 'bag', 'sqlite3', 300)
+    folder = tmp_path / 'x#y?'  # the folder too: the copy of a cut file keeps its name
+    folder.mkdir()
+    content = storage_file(tmp_path / 'bag', 'sqlite3').read_bytes()
+    (folder / name).write_bytes(content[:len(content) - cut])
+    (recovery,) = recover(folder / name)
+    assert [m.data for m in recovery.messages] == [imu_bytes(k) for k in range(300)][
+        :len(recovery.messages)] and recovery.count > 0
+    assert sorted(p.name for p in folder.iterdir()) == [name]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['bag', 'x#y?']
+
+
+def damage_messages_root(db3: pathlib.Path) -> None:
+    """Overwrite the root page of a .db3's messages table with garbage."""
+    connection = sqlite3.connect(db3.as_uri() + '?mode=ro', uri=True)
+    try:
+        (root,) = connection.execute(
+            "SELECT rootpage FROM sqlite_master WHERE name = 'messages'").fetchone()
+        (page_size,) = connection.execute('PRAGMA page_size').fetchone()
+    finally:
+        connection.close()
+    with db3.open('r+b') as stream:
+        stream.seek((root - 1) * page_size)
+        stream.write(b'\xa5' * page_size)
+
+
+def test_a_db3_whose_first_messages_page_is_damaged_is_refused_in_one_line(tmp_path):
+    write_session(tmp_path / 'bag', 'sqlite3', 2000)
+    damage_messages_root(storage_file(tmp_path / 'bag', 'sqlite3'))
+    with pytest.raises(RecoveryError, match='unreadable after message 0'):
+        recover(tmp_path / 'bag')
+    result = subprocess.run([sys.executable, '-m', 'minseg_tilt.analyze', str(tmp_path / 'bag'),
+                             '--out', str(tmp_path / 'out'), '--no-plots'], cwd=ROOT,
+                            capture_output=True, text=True, timeout=60.0)
+    assert result.returncode == 1 and result.stdout == ''
+    (line,) = result.stderr.splitlines()
+    assert 'truncated or corrupt' in line and 'unreadable after message 0' in line
+
+
+def test_analyze_names_an_output_folder_it_cannot_create_in_one_line(tmp_path, capsys):
+    write_session(tmp_path / 'bag', 'mcap', 500)
+    (tmp_path / 'file').write_text('')
+    with pytest.raises(SystemExit) as stop:
+        main([str(tmp_path / 'bag'), '--out', str(tmp_path / 'file' / 'out'), '--no-plots'])
+    assert stop.value.code == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line == f'analyze: {tmp_path / "file" / "out"}: Not a directory'

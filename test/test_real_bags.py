@@ -89,21 +89,24 @@ def test_a_real_split_bag_without_metadata_is_reindexed_into_one_rosbags_reads(
         assert [(c.topic, t, bytes(d)) for c, t, d in reader.messages()] == expected
 
 
-def test_analyze_reads_a_real_bag_folder_without_metadata(capsys):
+def test_analyze_reads_a_real_bag_folder_without_metadata(tmp_path, capsys):
     with pytest.raises(InputError, match='no /imu/data_raw topic to replay; the bag has '
                        r'/chatter \(std_msgs/msg/String\)'):
-        run(parse_arguments([str(DATA / 'rosbag2_multiple_files_mcap'), '--no-plots']),
-            io.StringIO())
+        run(parse_arguments([str(DATA / 'rosbag2_multiple_files_mcap'), '--no-plots',
+                             '--out', str(tmp_path / 'o')]), io.StringIO())
+    assert not (tmp_path / 'o').exists()
     (line,) = capsys.readouterr().err.splitlines()
     assert 'incomplete bag without metadata.yaml: recovered 3177 messages' in line
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_analyze_reads_the_storage_when_rosbags_yields_fewer_messages_than_listed(
-        capsys, storage):
+        tmp_path, capsys, storage):
     bag = DATA / f'rosbag2_talker_{storage}'
     with pytest.raises(InputError, match='/topic is a std_msgs/msg/String, not a sensor_msgs'):
-        run(parse_arguments([str(bag), '--imu-topic', '/topic', '--no-plots']), io.StringIO())
+        run(parse_arguments([str(bag), '--imu-topic', '/topic', '--no-plots', '--out',
+                             str(tmp_path / 'o')]), io.StringIO())
+    assert not (tmp_path / 'o').exists()
     (line,) = capsys.readouterr().err.splitlines()
     assert 'rosbags read 0 of the 10 messages the bag lists' in line
     assert 'recovered 20 messages' in line
