@@ -21,6 +21,8 @@ recording with one line naming the bag and what it kept.
 import argparse
 import datetime
 import importlib
+import importlib.metadata
+import operator
 import os
 import pathlib
 import queue
@@ -29,7 +31,9 @@ import statistics
 import sys
 import threading
 import time
+from typing import Iterable
 
+from minseg_tilt.bag_format import BAG_VERSION, STORAGES
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -38,13 +42,11 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.rosbag2 import Writer, WriterError
 from rosbags.typesys import get_typestore, Stores
 
 DEFAULT_TOPICS = ('imu/data_raw', 'tilt/gyro', 'tilt/accel', 'tilt/complementary',
                   'tilt/kalman', 'tilt/truth')
-STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
-BAG_VERSION = 9  # the metadata version Jazzy's rosbag2 writes (BagMetadata::version)
 DEFAULT_FLUSH_PERIOD = 1.0  # s between flushes to the disk
 # A message is flushed at most this share of the period after it was received; the rest of
 # the period is left for its time in DDS before the recorder got it and for the flush's own
@@ -53,10 +55,12 @@ FLUSH_SHARE = 0.5
 DISCOVERY_PERIOD = 0.2  # s between looks for publishers of the topics not yet subscribed
 PROGRESS_PERIOD = 0.5  # s between progress lines
 SUBSCRIPTION_DEPTH = 1000
+# what _flush uses of the rosbags storage writer (no public flush in rosbags 0.11.9)
+FLUSH_INTERNALS = {'mcap': ('chunk.bio', 'close_chunk', 'bio'), 'sqlite3': ('conn',)}
 _FLUSH = object()  # the writer thread's own job: flush now
 
 
-def message_class(type_name: str):
+def message_class(type_name: str) -> type:
     """Return the Python class of a ROS type name such as ``sensor_msgs/msg/Imu``."""
     package, kind, name = type_name.split('/')
     return getattr(importlib.import_module(f'{package}.{kind}'), name)
@@ -139,6 +143,7 @@ class BagWriter:
     def _run(self, opened: threading.Event) -> None:
         try:
             self._writer.open()
+            self._check_flush_internals()
             if self.storage == 'sqlite3':
                 self._writer.storage.conn.execute('PRAGMA synchronous = FULL')
             _fsync_folder(self.path)
@@ -147,17 +152,48 @@ class BagWriter:
             opened.set()
             return
         opened.set()
+        try:
+            self._serve()
+        except Exception as error:  # noqa: BLE001 - kept; close() raises it
+            self.error = error
+        if self.error is None:
+            try:
+                self._writer.close()
+            except Exception as error:  # noqa: BLE001 - kept; close() raises it
+                self.error = error
+        if self.error is not None:
+            try:
+                self._writer.abort()
+            except Exception:  # noqa: BLE001, S110 - the first error is the one reported
+                pass
+
+    def _check_flush_internals(self) -> None:
+        """Raise BagWriteError when the rosbags storage lacks what ``_flush`` relies on."""
+        missing = []
+        for name in FLUSH_INTERNALS[self.storage]:
+            try:
+                operator.attrgetter(name)(self._writer.storage)
+            except AttributeError:
+                missing.append(name)
+        if missing:
+            raise BagWriteError(
+                f'cannot flush {self.path}: this rosbags '
+                f'{importlib.metadata.version("rosbags")} storage writer has no '
+                f'{", ".join(missing)}; install the rosbags of requirements.txt')
+
+    def _serve(self) -> None:
+        """Run the queued jobs and the timed flushes until ``close`` (writer thread)."""
         deadline = None  # monotonic s by which the unflushed messages must be on disk
         while True:
+            remaining = None if deadline is None else deadline - time.monotonic()
             job = _FLUSH
-            if deadline is None or time.monotonic() < deadline:
+            if remaining is None or remaining > 0:
                 try:
-                    job = self._queue.get(
-                        timeout=None if deadline is None else deadline - time.monotonic())
+                    job = self._queue.get(timeout=remaining)
                 except queue.Empty:
                     pass
             if job is None:
-                break
+                return
             if self.error is not None:
                 continue
             try:
@@ -172,16 +208,6 @@ class BagWriter:
                 deadline = None
             elif deadline is None and self.flush_period > 0 and self._written > self.kept:
                 deadline = self._oldest_unflushed + FLUSH_SHARE * self.flush_period
-        if self.error is None:
-            try:
-                self._writer.close()
-            except Exception as error:  # noqa: BLE001 - kept; close() raises it
-                self.error = error
-        if self.error is not None:
-            try:
-                self._writer.abort()
-            except Exception:  # noqa: BLE001, S110 - the first error is the one reported
-                pass
 
     def flush_soon(self) -> None:
         """Queue a flush (write and fsync) of everything queued before it; any thread."""
@@ -277,7 +303,8 @@ def _fsync_folder(path: pathlib.Path) -> None:
 class RecordNode(Node):
     """Subscribe (raw) to each topic once it has a publisher and write it to a BagWriter."""
 
-    def __init__(self, bag: BagWriter, topics=DEFAULT_TOPICS, **kwargs) -> None:
+    def __init__(self, bag: BagWriter, topics: Iterable[str] = DEFAULT_TOPICS,
+                 **kwargs) -> None:
         super().__init__('record', **kwargs)
         self.bag = bag
         self.pending = [self.resolve_topic_name(topic) for topic in topics]
@@ -346,6 +373,9 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
     options = parser.parse_args(args)
     if not 0.0 <= options.flush_period < float('inf'):
         parser.error(f'--flush-period must be 0 or more seconds, not {options.flush_period}')
+    if not 0.0 <= options.duration < float('inf'):
+        parser.error(f'--duration must be 0 (until Ctrl-C) or more seconds, not '
+                     f'{options.duration}')
     return options
 
 
@@ -366,6 +396,9 @@ def main(args: list[str] | None = None) -> None:
         bag = BagWriter(path, options.storage, options.flush_period)
     except (OSError, WriterError) as error:
         print(f'record: cannot create {path}: {_reason(error)}', file=sys.stderr)
+        sys.exit(1)
+    except BagWriteError as error:
+        print(f'record: {error}', file=sys.stderr)
         sys.exit(1)
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node = RecordNode(bag, options.topics)

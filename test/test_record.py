@@ -1,19 +1,23 @@
 """``record``: real rosbag2 files that rosbags reads back message for message, clean stops."""
 
+import inspect
 import os
 import pathlib
 import signal
 import subprocess
 import sys
+import threading
 
 from live_session import RATE, record_live_session, SECONDS
-from minseg_tilt.record import BagWriter, RecordNode
+from minseg_tilt import analyze, record
+from minseg_tilt.record import BagWriteError, BagWriter, parse_arguments, RecordNode
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from ros_harness import wait_for
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import QosReliability
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
@@ -131,3 +135,73 @@ def test_serialized_bag_messages_deserialize_with_rclpy_too(ros, tmp_path):
     with AnyReader([tmp_path / 'bag']) as reader:
         raw = [data for _, _, data in reader.messages()]
     assert deserialize_message(raw[0], Float64).data == -1.25
+
+
+class SteppingClock:
+    """A stand-in for the ``time`` module whose monotonic clock advances ``step`` s a read."""
+
+    def __init__(self, step: float, fail_at: int = 0) -> None:
+        self.now, self.step, self.fail_at, self.reads = 0.0, step, fail_at, 0
+        self._lock = threading.Lock()
+
+    def monotonic(self) -> float:
+        with self._lock:
+            self.reads += 1
+            if self.reads == self.fail_at:
+                raise RuntimeError('the clock failed')
+            self.now += self.step
+            return self.now
+
+
+def test_a_flush_deadline_passing_between_two_clock_reads_still_closes_the_bag(
+        tmp_path, monkeypatch):
+    # read 1: the write came at 0.3 s, its flush is due at 0.8 s; the writer thread reads
+    # 0.6 s (due in 0.2 s), then 0.9 s: a second read would make the wait negative
+    monkeypatch.setattr(record, 'time', SteppingClock(0.3))
+    bag = BagWriter(tmp_path / 'bag', flush_period=1.0)
+    bag.add_topic('/tilt/gyro', 'std_msgs/msg/Float64')
+    bag.write('/tilt/gyro', 1, serialize_message(Float64(data=2.5)))
+    bag.close()
+    assert bag.error is None and (tmp_path / 'bag' / 'metadata.yaml').is_file()
+    assert [m.data for m in read_bag(tmp_path / 'bag')['/tilt/gyro']] == [2.5]
+
+
+def test_any_failure_of_the_writer_thread_is_raised_by_close(tmp_path, monkeypatch):
+    monkeypatch.setattr(record, 'time', SteppingClock(0.3, fail_at=2))
+    bag = BagWriter(tmp_path / 'bag', flush_period=1.0)
+    bag.add_topic('/tilt/gyro', 'std_msgs/msg/Float64')
+    bag.write('/tilt/gyro', 1, b'')
+    with pytest.raises(BagWriteError, match='RuntimeError: the clock failed'):
+        bag.close()
+
+
+def test_a_rosbags_without_what_the_flush_relies_on_is_refused_when_the_bag_opens(
+        tmp_path, monkeypatch):
+    monkeypatch.delattr(McapWriter, 'close_chunk')
+    with pytest.raises(BagWriteError, match=r'rosbags [\d.]+ storage writer has no close_chunk'):
+        BagWriter(tmp_path / 'bag', 'mcap')
+
+
+@pytest.mark.parametrize('duration', ['-1', 'nan', 'inf'])
+def test_record_refuses_a_duration_that_would_never_or_at_once_stop(capsys, duration):
+    with pytest.raises(SystemExit) as stop:
+        parse_arguments(['--duration', duration])
+    assert stop.value.code == 2
+    assert f'--duration must be 0 (until Ctrl-C) or more seconds, not {float(duration)}' in (
+        capsys.readouterr().err)
+
+
+@pytest.mark.parametrize('module', [record, analyze])
+def test_every_public_function_of_record_and_analyze_has_type_hints(module):
+    functions = [f for name, f in vars(module).items() if inspect.isfunction(f)
+                 and not name.startswith('_') and f.__module__ == module.__name__]
+    functions += [m for c in vars(module).values() if inspect.isclass(c)
+                  and c.__module__ == module.__name__ for name, m in vars(c).items()
+                  if inspect.isfunction(m) and (name == '__init__' or not name.startswith('_'))]
+    for function in functions:
+        signature = inspect.signature(function)
+        unannotated = [p.name for p in signature.parameters.values()
+                       if p.annotation is p.empty and p.name != 'self'
+                       and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+        assert not unannotated, f'{function.__qualname__}: {unannotated}'
+        assert signature.return_annotation is not signature.empty, function.__qualname__
