@@ -15,12 +15,13 @@ error, 2 usage error.
 
 import argparse
 import pathlib
+import sqlite3
 import sys
 import tempfile
 
+from minseg_tilt.bag_format import BAG_VERSION, STORAGES
 from minseg_tilt.bag_recovery import (describe, recover, Recovery, RecoveryError,
                                       SIDE_FILES, storage_files, Topic)
-from minseg_tilt.record import BAG_VERSION, STORAGES
 from rosbags.rosbag2 import Writer, WriterError
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
@@ -95,9 +96,14 @@ def reindex(bag: pathlib.Path) -> str:
     backup = bag / BACKUP
     if backup.exists():
         raise ReindexError(f'{backup} exists already (an earlier reindex?); move it away first')
-    storage = recoveries[0].storage
+    storages = {r.storage for r in recoveries}
+    if len(storages) > 1:
+        raise ReindexError(f'{bag}: holds both .mcap and .db3 storage; a bag has one format, '
+                           'move the files of the other away first')
+    (storage,) = storages
     with tempfile.TemporaryDirectory(prefix='.reindex-', dir=bag) as scratch:
-        fresh = pathlib.Path(scratch) / bag.name
+        # the storage file is named for the folder: the resolved name ('.' has none)
+        fresh = pathlib.Path(scratch) / bag.resolve().name
         try:
             write_bag(fresh, storage, recoveries)
         except WriterError as error:
@@ -129,9 +135,9 @@ def main(args: list[str] | None = None) -> None:
     options = parser.parse_args(sys.argv[1:] if args is None else args)
     try:
         print(f'reindex: {reindex(pathlib.Path(options.bag))}')
-    except (ReindexError, OSError) as error:
+    except (ReindexError, OSError, sqlite3.DatabaseError) as error:
         reason = error if isinstance(error, ReindexError) else (
-            f'{options.bag}: {error.strerror or error}')
+            f'{options.bag}: {getattr(error, "strerror", None) or error}')
         print(f'reindex: {reason}', file=sys.stderr)
         sys.exit(1)
     sys.exit(0)
