@@ -9,7 +9,6 @@ its descriptor, set with the parameter service; and has buttons for ``~/reset``,
 """
 
 import argparse
-import os
 import queue
 import sys
 import threading
@@ -20,7 +19,7 @@ from minseg_tilt.scope_node import ScopeNode
 from minseg_tilt.scope_page import build
 from nicegui import app, ui
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -32,8 +31,9 @@ SPIN_TIMEOUT = 0.1  # s: this rclpy's EventsExecutor busy-loops when spun withou
 class RosThread:
     """Spin an executor on a thread of its own; nodes are added and removed between spins."""
 
-    def __init__(self, executor) -> None:
+    def __init__(self, executor: Executor) -> None:
         self.executor = executor
+        self._logger = rclpy.logging.get_logger('scope')
         self._requests: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name='scope-ros', daemon=True)
@@ -43,7 +43,7 @@ class RosThread:
         self._thread.start()
 
     def _spin(self) -> None:
-        while not self._stop.is_set() and rclpy.ok():
+        while not self._stop.is_set() and self.executor.context.ok():
             while not self._requests.empty():
                 change, node, done = self._requests.get()
                 if change == 'add':
@@ -55,6 +55,8 @@ class RosThread:
                 self.executor.spin_once(timeout_sec=SPIN_TIMEOUT)
             except ExternalShutdownException:
                 return
+            except Exception as error:  # noqa: BLE001 - one callback's fault must not end spinning
+                self._logger.error(f'a callback failed: {type(error).__name__}: {error}')
 
     def _request(self, change: str, node: Node) -> None:
         done = threading.Event()
@@ -131,9 +133,6 @@ def main(args: list[str] | None = None) -> None:
             recording.stop()
             print(f'scope: recording stopped: {recording.path}', flush=True)
     app.on_shutdown(stop_recording)
-    # A test that started this process leaves its PYTEST_CURRENT_TEST in the environment;
-    # NiceGUI would take that for its own test mode and ignore host and port.
-    os.environ.pop('PYTEST_CURRENT_TEST', None)
     try:
         ui.run(host=options.host, port=options.port, title='minseg_tilt scope', reload=False,
                show=False, show_welcome_message=False, uvicorn_logging_level='warning',

@@ -17,11 +17,13 @@ import subprocess
 import sys
 import threading
 import time
+from typing import Callable
 
 from minseg_tilt.calibrate import CalibrateNode, Change, describe_changes, report
 from minseg_tilt.core.calibration import (calibrate, Calibration, CalibrationError,
                                           CalibrationLimits)
 from minseg_tilt.core.scaling import accel_counts_per_m_s2, gyro_counts_per_rad_s
+from rclpy.node import Node
 
 STOP_TIMEOUT = 10.0  # s a recorder has to close its bag after SIGINT
 LINES_KEPT = 100  # of the recorder's output
@@ -88,6 +90,15 @@ def default_bag_path(directory: str | os.PathLike = '.') -> pathlib.Path:
     return pathlib.Path(directory) / f'minseg_tilt_{stamp}'
 
 
+def bag_path_problem(path: pathlib.Path) -> str | None:
+    """Return why ``record`` cannot make the bag folder ``path``, or None when it can."""
+    if path.exists():
+        return f'{path} exists already; choose another folder'
+    if not path.parent.is_dir():
+        return f'{path.parent} is not a folder; choose a bag folder in one'
+    return None
+
+
 @dataclasses.dataclass
 class CalibrationState:
     """Where a calibration is: listening (with progress), measured, refused or applied."""
@@ -103,7 +114,8 @@ class CalibrationState:
 class Calibrator:
     """Measure with a CalibrateNode on the scope's executor; apply the values on a click."""
 
-    def __init__(self, add_node, remove_node, namespace: str = '', **node_kwargs) -> None:
+    def __init__(self, add_node: Callable[[Node], None], remove_node: Callable[[Node], None],
+                 namespace: str = '', **node_kwargs) -> None:
         """
         Use ``add_node(node)``/``remove_node(node)`` to spin the node while it listens.
 
@@ -124,19 +136,27 @@ class Calibrator:
     def measure(self, duration: float, first_sample_wait: float = 5.0,
                 min_samples: int = 100) -> CalibrationState:
         """Listen for ``duration`` s (blocking: call it on a worker thread) and measure."""
+        if self._node is not None:  # a measurement not applied: its node goes
+            self._node.destroy_node()
+            self._node = None
         self.state = CalibrationState(phase='listening')
-        node = self._node = _CalibrateNode(self._namespace, **self._node_kwargs)
+        node = _CalibrateNode(self._namespace, **self._node_kwargs)
         self._add(node)
         listened = threading.Event()
         watcher = threading.Thread(target=self._watch, args=(node, duration, listened),
                                    daemon=True)
         watcher.start()
+        listening = True
         try:
             t, gyro, accel = node.listen(duration, first_sample_wait)
+            listening = False
         finally:
             listened.set()
             self._remove(node)
             watcher.join()
+            if listening:  # listen raised: nothing measured, the node goes
+                node.destroy_node()
+                self.state = CalibrationState()
         try:
             calibration = calibrate(t, gyro, accel, gyro_counts_per_unit=self._gyro_scale,
                                     accel_counts_per_unit=self._accel_scale,
@@ -144,8 +164,8 @@ class Calibrator:
         except CalibrationError as error:
             self.state = CalibrationState('refused', 1.0, t.size, f'refused: {error}')
             node.destroy_node()
-            self._node = None
             return self.state
+        self._node = node
         self.state = CalibrationState('measured', 1.0, t.size,
                                       report(calibration, self._gyro_scale, self._accel_scale),
                                       calibration)

@@ -10,7 +10,8 @@ parameters are read with their descriptors, set with SetParameters and followed 
 ``/parameter_events``. ``/diagnostics`` keeps each status's latest level and message.
 
 Every method the page calls returns at once; the ones that ask a node return a
-``concurrent.futures.Future`` completed from the executor's thread.
+``concurrent.futures.Future`` completed from the executor's thread (unless the page stopped
+waiting and cancelled it).
 """
 
 from concurrent.futures import Future
@@ -65,6 +66,12 @@ def float64_value(data: bytes) -> float:
     return double.unpack_from(data, 4)[0]
 
 
+def complete(done: Future, result: Any) -> None:
+    """Give ``done`` its result, unless whoever waited for it cancelled it meanwhile."""
+    if done.set_running_or_notify_cancel():
+        done.set_result(result)
+
+
 def is_tilt_topic(topic: str) -> bool:
     """Return whether ``topic`` is ``<namespace>/tilt/<name>``: an angle (not e.g. a bias)."""
     parent, _, leaf = topic.rpartition('/')
@@ -101,9 +108,16 @@ class Estimator:
         self.controls: dict[str, Control] = {}
         self.values: dict[str, Any] = {}
         self.loaded = False  # descriptors and values read
-        self.loading = False
+        self.loading_since: float | None = None  # time.monotonic() of the load's start
         self.present = True  # in the graph at the last look
         self.version = 0  # bumped on every value change, for the page to refresh
+        self.loads = 0  # bumped on every completed load, for the page to rebuild the controls
+
+    @property
+    def loading(self) -> bool:
+        """Return whether a load runs (one without an answer for SERVICE_TIMEOUT s is lost)."""
+        return (self.loading_since is not None
+                and time.monotonic() - self.loading_since < SERVICE_TIMEOUT)
 
 
 class ScopeNode(Node):
@@ -157,7 +171,10 @@ class ScopeNode(Node):
             if estimator is not None and not (estimator.loaded or estimator.loading):
                 self._load(estimator)
         for name, estimator in self.estimators.items():
-            estimator.present = name in running
+            present = name in running
+            if present and not estimator.present:  # back, perhaps another process: read again
+                estimator.loaded = False
+            estimator.present = present
 
     def _offers_reset(self, name: str, namespace: str, full: str) -> bool:
         try:
@@ -255,10 +272,11 @@ class ScopeNode(Node):
         """Read the parameter names, then their descriptors and values (chained callbacks)."""
         if not estimator.parameters.services_are_ready():
             return
-        estimator.loading = True
+        estimator.loading_since = started = time.monotonic()
 
         def failed() -> None:
-            estimator.loading = False  # the next discovery tries again
+            if estimator.loading_since == started:
+                estimator.loading_since = None  # the next discovery tries again
 
         def listed(future) -> None:
             result = future.result()
@@ -281,12 +299,14 @@ class ScopeNode(Node):
             if result is None:
                 return failed()
             with self._lock:
+                estimator.controls, estimator.values = {}, {}  # a restarted node may differ
                 for name, descriptor, value in zip(names, descriptors, result.values):
                     descriptor.name = name
                     estimator.controls[name] = control_for(descriptor, value.type)
                     estimator.values[name] = python_value(value)
-                estimator.loaded, estimator.loading = True, False
+                estimator.loaded, estimator.loading_since = True, None
                 estimator.version += 1
+                estimator.loads += 1
 
         estimator.parameters.list_parameters(callback=listed)
 
@@ -327,8 +347,8 @@ class ScopeNode(Node):
         def set_done(future) -> None:
             response = future.result()
             if response is None:
-                done.set_result(SetResult(False, 'no answer from the node',
-                                          self.value(estimator, name)))
+                complete(done, SetResult(False, 'no answer from the node',
+                                         self.value(estimator, name)))
                 return
             result = response.results[0]
             estimator.parameters.get_parameters(
@@ -341,7 +361,7 @@ class ScopeNode(Node):
             with self._lock:
                 estimator.values[name] = kept
                 estimator.version += 1
-            done.set_result(SetResult(result.successful, result.reason, kept))
+            complete(done, SetResult(result.successful, result.reason, kept))
 
         estimator.parameters.set_parameters([Parameter(name, value=value)], callback=set_done)
         return done
@@ -355,7 +375,7 @@ class ScopeNode(Node):
 
         def answered(future) -> None:
             response = future.result()
-            done.set_result((False, 'no answer') if response is None
-                            else (response.success, response.message))
+            complete(done, (False, 'no answer') if response is None
+                     else (response.success, response.message))
         estimator.reset.call_async(Trigger.Request()).add_done_callback(answered)
         return done

@@ -14,7 +14,7 @@ from typing import Any
 from minseg_tilt.core.estimators import time_constant
 from minseg_tilt.core.frequency_response import amplitude_responses, crossover_frequency
 from minseg_tilt.scope_controls import Control
-from minseg_tilt.scope_jobs import Calibrator, default_bag_path, Recording
+from minseg_tilt.scope_jobs import bag_path_problem, Calibrator, default_bag_path, Recording
 from minseg_tilt.scope_node import (Estimator, IMU_CHANNELS, ScopeNode, SERVICE_TIMEOUT,
                                     SetResult)
 from nicegui import run, ui
@@ -246,10 +246,10 @@ class EstimatorCard:
 
     def __init__(self, node: ScopeNode, estimator: Estimator) -> None:
         self.node, self.estimator = node, estimator
-        self.version = estimator.version
+        self.version, self.loads = estimator.version, estimator.loads
         self.bode = None
         with ui.card().classes('w-full scope-estimator').props(
-                f'data-estimator={estimator.name}'):
+                f'data-estimator={estimator.name}') as self.card:
             with ui.row().classes('w-full items-center'):
                 ui.label(estimator.name).classes('text-lg font-bold')
                 self.presence = ui.label('').classes('text-sm text-negative scope-presence')
@@ -358,8 +358,9 @@ class Tools:
             self.path.value = str(default_bag_path())
         else:
             path = pathlib.Path(self.path.value or str(default_bag_path())).expanduser()
-            if path.exists():
-                ui.notify(f'{path} exists already; choose another folder', type='negative')
+            problem = bag_path_problem(path)
+            if problem is not None:
+                ui.notify(problem, type='negative')
                 return
             self.recordings['current'] = Recording(path, self.ros_args)
         self.refresh()
@@ -431,11 +432,15 @@ def build(node: ScopeNode, calibrator: Calibrator, recordings: dict,
     tools = Tools(node, calibrator, recordings, ros_args)
 
     def refresh() -> None:
-        for estimator in node.estimator_list():
+        for index, estimator in enumerate(node.estimator_list()):
             card = cards.get(estimator.name)
+            if card is not None and card.loads != estimator.loads:  # read again: restarted
+                card.card.delete()
+                card = None
             if card is None:
                 with estimators_box:
-                    cards[estimator.name] = EstimatorCard(node, estimator)
+                    cards[estimator.name] = card = EstimatorCard(node, estimator)
+                card.card.move(estimators_box, target_index=index)
             else:
                 card.refresh()
         diagnostics.refresh()

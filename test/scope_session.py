@@ -26,6 +26,16 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
+def child_environment() -> dict[str, str]:
+    """
+    Return this environment without pytest's PYTEST_CURRENT_TEST, for a scope to run in.
+
+    NiceGUI takes that variable for its own test mode and then ignores host and port.
+    """
+    return {name: value for name, value in os.environ.items()
+            if name != 'PYTEST_CURRENT_TEST'}
+
+
 def ensure_chromium() -> str | None:
     """
     Return None when Debian's chromium and chromium-driver are there, else why not.
@@ -91,7 +101,7 @@ class SimulatedSession:
         log = open(self.work / f'{name}.log', 'w')
         return subprocess.Popen([sys.executable, '-m', f'minseg_tilt.{name}', *args],
                                 stdout=log, stderr=subprocess.STDOUT, cwd=self.work,
-                                start_new_session=True)
+                                env=child_environment(), start_new_session=True)
 
     def log(self, name: str) -> str:
         """Return what process ``name`` printed so far."""

@@ -7,25 +7,30 @@ import struct
 import subprocess
 import sys
 import time
+import urllib.request
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from minseg_tilt import scope_jobs, scope_node
 from minseg_tilt.complementary_estimator import ComplementaryEstimatorNode, OPTION_SPECS
 from minseg_tilt.core.scope_traces import median_interval, Trace
 from minseg_tilt.driver import DriverNode
 from minseg_tilt.estimator_node import ALPHA_SPEC, BIAS_AND_TIMING_SPECS
 from minseg_tilt.gyro_estimator import GyroEstimatorNode
+from minseg_tilt.scope import RosThread
 from minseg_tilt.scope_address import is_loopback, port_problem
 from minseg_tilt.scope_controls import control_for, SLIDER_STEPS
-from minseg_tilt.scope_jobs import Calibrator, Recording
+from minseg_tilt.scope_jobs import bag_path_problem, Calibrator, Recording
 from minseg_tilt.scope_node import float64_value, is_tilt_topic, ScopeNode
 from minseg_tilt.sim import SimNode, SPECS as SIM_SPECS
 import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterType
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from ros_harness import wait_for
-from scope_session import free_port
+from scope_session import child_environment, free_port
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
 
@@ -206,6 +211,72 @@ def test_reset_calls_the_estimators_service(robot):
     assert wait_result(scope.reset(scope.estimator_list()[0])) == (True, 'estimate restarted')
 
 
+def test_a_call_the_page_stopped_waiting_for_does_not_stop_the_executor(robot):
+    scope, _ = robot
+    estimator = scope.estimator_list()[0]
+    given_up = [scope.reset(estimator), scope.set_parameter(estimator, 'alpha', 0.5)]
+    assert all(future.cancel() for future in given_up)  # as asyncio.wait_for does on timeout
+    assert wait_result(scope.reset(estimator)) == (True, 'estimate restarted')
+    assert wait_result(scope.set_parameter(estimator, 'alpha', 0.6)).value == 0.6
+
+
+def test_the_ros_thread_keeps_spinning_after_a_callback_fails(ros):
+    thread = RosThread(SingleThreadedExecutor(context=ros.context))
+    node = Node('failing', context=ros.context)
+    ticks = []
+
+    def tick() -> None:
+        ticks.append(time.monotonic())
+        if len(ticks) == 1:
+            raise RuntimeError('the first tick fails')
+    node.create_timer(0.05, tick)
+    thread.start()
+    thread.add_node(node)
+    try:
+        assert wait_for(lambda: len(ticks) >= 3, 10.0), ticks
+    finally:
+        thread.remove_node(node)
+        thread.stop()
+        node.destroy_node()
+
+
+def restart_as(ros, scope, node_class, name):
+    """Destroy the node called ``name`` and start a ``node_class`` under that name."""
+    old = next(node for node in ros._nodes if node.get_fully_qualified_name() == name)
+    ros.executor.remove_node(old)
+    ros._nodes.remove(old)
+    old.destroy_node()
+    assert wait_for(lambda: not scope.estimators[name].present, 10.0)
+    namespace, _, leaf = name.rpartition('/')
+    return ros.start(node_class, namespace=namespace,
+                     cli_args=['--ros-args', '-r', f'__node:={leaf}'])
+
+
+def test_an_estimator_restarted_under_its_name_is_read_again(ros):
+    ros.start(GyroEstimatorNode, namespace='/robot',
+              cli_args=['--ros-args', '-r', '__node:=estimator'])
+    scope = ros.start(ScopeNode, namespace_filter='/robot')
+    assert wait_for(lambda: len(scope.estimator_list()) == 1, 20.0)
+    estimator = scope.estimator_list()[0]
+    assert estimator.name == '/robot/estimator' and 'alpha' not in estimator.controls
+    loads = estimator.loads
+    restart_as(ros, scope, ComplementaryEstimatorNode, '/robot/estimator')
+    assert wait_for(lambda: estimator.loads > loads and estimator.loaded, 20.0)
+    assert 'alpha' in estimator.controls and scope.value(estimator, 'alpha') == 0.98
+
+
+def test_a_load_without_an_answer_is_tried_again(ros, monkeypatch):
+    monkeypatch.setattr(scope_node, 'SERVICE_TIMEOUT', 1.0)
+    unspun = GyroEstimatorNode(context=ros.context, namespace='/robot')  # never answers
+    ros._nodes.append(unspun)
+    scope = ros.start(ScopeNode, namespace_filter='/robot')
+    name = '/robot/gyro_estimator'
+    assert wait_for(lambda: name in scope.estimators and scope.estimators[name].loading, 20.0)
+    restart_as(ros, scope, GyroEstimatorNode, name)
+    assert wait_for(lambda: scope.estimators[name].loaded, 20.0)
+    assert 'gyro_bias' in scope.estimators[name].controls
+
+
 def test_tilt_and_imu_streams_are_kept_in_degrees_and_the_sample_time_measured(robot, ros):
     scope, _ = robot
     tilt = ros.publisher(Float64, '/robot/tilt/test')
@@ -284,6 +355,45 @@ def test_calibrate_without_samples_is_refused_with_the_reason(ros):
     assert calibrator.apply().phase == 'refused'
 
 
+def still_samples(duration, first_sample_wait):
+    """Return 3 s of a still, flat robot at 100 Hz, as CalibrateNode.listen does."""
+    noise = np.random.default_rng(1).normal(0.0, 1e-3, (300, 6))
+    gyro = 0.01 + noise[:, :3]
+    accel = np.array([0.0, 0.0, 9.81]) + noise[:, 3:]
+    return np.arange(300) * 0.01, gyro, accel
+
+
+def test_measuring_again_or_a_failed_listen_destroys_the_node_it_leaves(ros, monkeypatch):
+    destroyed = []
+    original = scope_jobs._CalibrateNode.destroy_node
+    monkeypatch.setattr(scope_jobs._CalibrateNode, 'destroy_node',
+                        lambda node: (destroyed.append(node), original(node)))
+    added = []
+    calibrator = Calibrator(lambda node: (added.append(node), ros.executor.add_node(node)),
+                            ros.executor.remove_node, context=ros.context)
+    monkeypatch.setattr(scope_jobs._CalibrateNode, 'listen', lambda node, *a: still_samples(*a))
+    assert calibrator.measure(3.0).phase == 'measured', calibrator.state.text
+    assert calibrator.measure(3.0).phase == 'measured'
+    assert destroyed == added[:1]  # the first, never applied, once the second listens
+
+    def cut(node, *_):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(scope_jobs._CalibrateNode, 'listen', cut)
+    with pytest.raises(KeyboardInterrupt):
+        calibrator.measure(3.0)
+    assert destroyed == added and len(added) == 3
+    assert calibrator.state.phase == 'idle' and not calibrator.busy
+
+
+def test_a_bag_folder_must_be_new_in_a_folder_that_exists(tmp_path):
+    assert bag_path_problem(tmp_path / 'bag') is None
+    assert bag_path_problem(tmp_path) == f'{tmp_path} exists already; choose another folder'
+    assert bag_path_problem(tmp_path / 'no' / 'bag') == \
+        f'{tmp_path / "no"} is not a folder; choose a bag folder in one'
+    (tmp_path / 'file').touch()
+    assert 'is not a folder' in bag_path_problem(tmp_path / 'file' / 'bag')
+
+
 def test_a_recording_runs_record_and_stops_it_like_ctrl_c(tmp_path):
     recording = Recording(tmp_path / 'bag')
     assert wait_for(lambda: 'writing' in recording.status or 'MiB' in recording.status, 30.0), \
@@ -319,15 +429,25 @@ def test_a_port_in_use_is_a_one_line_error():
     assert 'cannot resolve' in port_problem('no-such-host.invalid', 8080)
 
 
+def served(url: str) -> bool:
+    """Return whether ``url`` answers 200."""
+    try:
+        with urllib.request.urlopen(url, timeout=2.0) as answer:
+            return answer.status == 200
+    except OSError:
+        return False
+
+
 def test_another_address_warns_and_ctrl_c_ends_the_scope_cleanly(tmp_path):
     port = free_port()
     scope = subprocess.Popen([sys.executable, '-m', 'minseg_tilt.scope', '--host', '0.0.0.0',
                               '--port', str(port)], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+                             stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                             env=child_environment())
     try:
         first = scope.stdout.readline()
         assert first.startswith(f'scope: serving http://0.0.0.0:{port}/')
-        time.sleep(2.0)
+        assert wait_for(lambda: served(f'http://127.0.0.1:{port}/'), 60.0)  # on that port
     finally:
         os.kill(scope.pid, signal.SIGINT)
         out, err = scope.communicate(timeout=30)
