@@ -16,6 +16,7 @@ from minseg_tilt.demo import aligned_errors, estimate_offset, Series, truth_inde
 from minseg_tilt.pty_board import PtyBoard
 import numpy as np
 import pytest
+from scope_session import child_environment
 
 
 def free_port() -> int:
@@ -28,7 +29,8 @@ def test_demo_runs_the_pipeline_serves_the_scope_and_reports_rms_errors_and_a_pl
     port = free_port()
     demo = subprocess.Popen(
         [sys.executable, '-m', 'minseg_tilt.demo', '--duration', '14', '--out', str(tmp_path),
-         '--scope-port', str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+         '--scope-port', str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=child_environment())  # the demo's scope inherits it
     page = ''
     deadline = time.monotonic() + 60
     while not page and time.monotonic() < deadline and demo.poll() is None:
