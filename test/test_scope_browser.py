@@ -205,6 +205,16 @@ def test_unplugging_the_board_turns_the_drivers_status_red_with_its_message(page
     assert wait_for(lambda: driver_row().startswith('OK'), 20.0), driver_row()
 
 
+def test_a_bag_folder_in_a_missing_folder_is_refused_with_a_notice(page, session):
+    from selenium.webdriver.common.by import By
+    card = page.find_element(By.CSS_SELECTOR, '.scope-record')
+    type_into(card.find_element(By.CSS_SELECTOR, 'input'), 'no/such/bag')
+    card.find_element(By.CSS_SELECTOR, '.scope-record-button').click()
+    assert wait_for(lambda: 'no/such is not a folder' in text(page, '.q-notifications'), 10.0)
+    assert 'Traceback' not in session.log('scope')
+    assert not (pathlib.Path(session.work) / 'no').exists()
+
+
 def test_record_starts_and_stops_a_bag_shown_with_its_path(page, session):
     from selenium.webdriver.common.by import By
     card = page.find_element(By.CSS_SELECTOR, '.scope-record')
