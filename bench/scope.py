@@ -22,14 +22,13 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+import headless
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 TICK = os.sysconf('SC_CLK_TCK')
-CHROMIUM = '/usr/bin/chromium'
-CHROMEDRIVER = '/usr/bin/chromedriver'
 ESTIMATORS = ('gyro_estimator', 'accel_estimator', 'complementary_estimator')
 
 
@@ -106,22 +105,6 @@ def stop(process: subprocess.Popen) -> None:
         process.wait()
 
 
-def browser(url: str):
-    """Return a headless Chromium (selenium) showing ``url``."""
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-    options = webdriver.ChromeOptions()
-    options.binary_location = CHROMIUM
-    for flag in ('--headless=new', '--no-sandbox', '--disable-gpu', '--disable-quic',
-                 '--no-first-run', '--disable-background-networking',
-                 '--disable-component-update', '--disable-sync', '--window-size=1400,1900',
-                 '--user-data-dir=' + tempfile.mkdtemp(prefix='scope_bench_')):
-        options.add_argument(flag)
-    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
-    driver.get(url)
-    return driver
-
-
 def run(mode: str, deployment: str, rate: float, seconds: float, counters: Counters,
         work: pathlib.Path, screenshot: pathlib.Path | None) -> dict:
     """Play one session with ``mode`` none, scope or page; return its figures."""
@@ -153,7 +136,7 @@ def run(mode: str, deployment: str, rate: float, seconds: float, counters: Count
             time.sleep(0.2)
         time.sleep(2.0)
         if mode == 'page':
-            page = browser(f'http://127.0.0.1:{port}/')
+            page = headless.browser(f'http://127.0.0.1:{port}/')
         processes['sim'] = spawn(work, 'sim', [
             '--ros-args', '-p', f'link:={link}', '-p', f'rate:={rate}', '-p', 'session:=still',
             '-p', f'still_duration:={seconds}', '-p', 'loop:=false'])
@@ -210,8 +193,8 @@ def main() -> None:
                         help='runs to make, of none, scope, page (default all three)')
     options = parser.parse_args()
     modes = options.modes.split(',')
-    if 'page' in modes and not (os.access(CHROMIUM, os.X_OK) and os.access(CHROMEDRIVER,
-                                                                           os.X_OK)):
+    if 'page' in modes and not all(os.access(path, os.X_OK) for path in
+                                   (headless.CHROMIUM, headless.CHROMEDRIVER)):
         print('bench scope: no /usr/bin/chromium and /usr/bin/chromedriver (apt-get install '
               'chromium chromium-driver); the page run is left out', file=sys.stderr)
         modes.remove('page')

@@ -15,9 +15,9 @@ import sys
 import tempfile
 import time
 
+import headless
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CHROMIUM = '/usr/bin/chromium'
-CHROMEDRIVER = '/usr/bin/chromedriver'
 
 
 def main() -> None:
@@ -27,8 +27,6 @@ def main() -> None:
                         help='PNG to write (default docs/images/scope.png)')
     parser.add_argument('--after', type=float, default=28.0, help='seconds into the session')
     options = parser.parse_args()
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
     with socket.socket() as probe:
         probe.bind(('127.0.0.1', 0))
         port = probe.getsockname()[1]
@@ -42,15 +40,7 @@ def main() -> None:
             if line.startswith('demo: simulated MinSeg'):  # printed as the sim starts
                 break
         started = time.monotonic()
-        chrome = webdriver.ChromeOptions()
-        chrome.binary_location = CHROMIUM
-        for flag in ('--headless=new', '--no-sandbox', '--disable-gpu', '--disable-quic',
-                     '--no-first-run', '--disable-background-networking',
-                     '--disable-component-update', '--disable-sync', '--window-size=1400,1900',
-                     '--user-data-dir=' + tempfile.mkdtemp(prefix='scope_screenshot_')):
-            chrome.add_argument(flag)
-        browser = webdriver.Chrome(service=Service(CHROMEDRIVER), options=chrome)
-        browser.get(f'http://127.0.0.1:{port}/')
+        browser = headless.browser(f'http://127.0.0.1:{port}/')
         time.sleep(max(options.after - (time.monotonic() - started), 0.0))
         options.out.parent.mkdir(parents=True, exist_ok=True)
         browser.save_screenshot(str(options.out))

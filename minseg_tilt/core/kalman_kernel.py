@@ -136,6 +136,16 @@ def memory_gains(angle: float, bias: float, reference: float, weight: float, cou
 
 
 @njit
+def _turned(px: float, py: float, pz: float, s: float, k: float, kappa: float,
+            wx: float, wy: float, wz: float) -> tuple[float, float, float]:
+    """Return A·w for A = exp([p]×) (Rodrigues): κ·w + s·(p × w) + k·(p·w)·p, p in rad."""
+    dot = k * (px * wx + py * wy + pz * wz)
+    return (kappa * wx + s * (py * wz - pz * wy) + dot * px,
+            kappa * wy + s * (pz * wx - px * wz) + dot * py,
+            kappa * wz + s * (px * wy - py * wx) + dot * pz)
+
+
+@njit
 def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
          ax: float, ay: float, az: float) -> float:
     """
@@ -251,20 +261,18 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         fx, fy, fz = mx, my, mz
     else:
         k_f = max(x[K_LOWPASS], clip_gain) if ok else 1.0
-        wx, wy, wz = x[F], x[F + 1], x[F + 2]
-        dot = k * (px * wx + py * wy + pz * wz)
-        fx = (1.0 - k_f) * (kappa * wx + s * (py * wz - pz * wy) + dot * px) + k_f * mx
-        fy = (1.0 - k_f) * (kappa * wy + s * (pz * wx - px * wz) + dot * py) + k_f * my
-        fz = (1.0 - k_f) * (kappa * wz + s * (px * wy - py * wx) + dot * pz) + k_f * mz
+        tx, ty, tz = _turned(px, py, pz, s, k, kappa, x[F], x[F + 1], x[F + 2])
+        fx = (1.0 - k_f) * tx + k_f * mx
+        fy = (1.0 - k_f) * ty + k_f * my
+        fz = (1.0 - k_f) * tz + k_f * mz
     x[F], x[F + 1], x[F + 2] = fx, fy, fz
 
     # the bias-free reference ū = (1 − k_ref)·A_r·ū + k_ref·f
     k_ref = reference_gain if ok else 1.0
-    wx, wy, wz = x[V], x[V + 1], x[V + 2]
-    dot = k * (px * wx + py * wy + pz * wz)
-    vx = (1.0 - k_ref) * (kappa * wx + s * (py * wz - pz * wy) + dot * px) + k_ref * fx
-    vy = (1.0 - k_ref) * (kappa * wy + s * (pz * wx - px * wz) + dot * py) + k_ref * fy
-    vz = (1.0 - k_ref) * (kappa * wz + s * (px * wy - py * wx) + dot * pz) + k_ref * fz
+    tx, ty, tz = _turned(px, py, pz, s, k, kappa, x[V], x[V + 1], x[V + 2])
+    vx = (1.0 - k_ref) * tx + k_ref * fx
+    vy = (1.0 - k_ref) * ty + k_ref * fy
+    vz = (1.0 - k_ref) * tz + k_ref * fz
     x[V], x[V + 1], x[V + 2] = vx, vy, vz
     norm = math.sqrt(vx * vx + vy * vy + vz * vz)
     rx, ry, rz = vx / norm, vy / norm, vz / norm
@@ -279,13 +287,12 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
                                                + (gz - rbz) ** 2)
     if scale > 0.0:
         g2 *= bias_var / (bias_var + scale)
-    ux, uy, uz = x[U], x[U + 1], x[U + 2]
     bx, by, bz = x[B], x[B + 1], x[B + 2]
-    dot = k * (px * ux + py * uy + pz * uz)
+    tx, ty, tz = _turned(px, py, pz, s, k, kappa, x[U], x[U + 1], x[U + 2])
     dx, dy, dz = (bx - rbx) * dt, (by - rby) * dt, (bz - rbz) * dt
-    ux_ = kappa * ux + s * (py * uz - pz * uy) + dot * px + (dy * rz - dz * ry)
-    uy_ = kappa * uy + s * (pz * ux - px * uz) + dot * py + (dz * rx - dx * rz)
-    uz_ = kappa * uz + s * (px * uy - py * ux) + dot * pz + (dx * ry - dy * rx)
+    ux_ = tx + (dy * rz - dz * ry)
+    uy_ = ty + (dz * rx - dx * rz)
+    uz_ = tz + (dx * ry - dy * rx)
     ex, ey, ez = fx - ux_, fy - uy_, fz - uz_
     ux, uy, uz = ux_ + g1 * ex, uy_ + g1 * ey, uz_ + g1 * ez
     bx += g2 * (ry * ez - rz * ey)
