@@ -21,6 +21,7 @@ from minseg_tilt.core.calibration import (calibrate, Calibration, CalibrationErr
 from minseg_tilt.core.scaling import (accel_counts_per_m_s2, ACCEL_FULL_SCALES_G,
                                       gyro_counts_per_rad_s, GYRO_FULL_SCALES_DPS)
 from minseg_tilt.estimator_node import seconds
+from minseg_tilt.spin import command_arguments, init_ros
 import numpy as np
 from rcl_interfaces.msg import ParameterType
 import rclpy
@@ -29,8 +30,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import Imu
 
 PARAMETER_NAMES = ('gyro_bias', 'accel_bias_y', 'accel_bias_z')
@@ -262,8 +261,8 @@ def run(node: CalibrateNode, options: argparse.Namespace, out=sys.stdout) -> int
 def main(args: list[str] | None = None) -> None:
     """Run the command line tool."""
     argv = ['calibrate', *(sys.argv[1:] if args is None else args)]
-    options = parse_arguments(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    options = parse_arguments(command_arguments(argv, 'calibrate')[1:])
+    init_ros(argv, 'calibrate')
     node = CalibrateNode()
     executor = SingleThreadedExecutor()
     executor.add_node(node)

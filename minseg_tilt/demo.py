@@ -16,21 +16,33 @@ import sys
 import tempfile
 import time
 
+from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.simulation import lab_session, simulate
 from minseg_tilt.scope_address import DEFAULT_HOST as SCOPE_HOST, DEFAULT_PORT, port_problem
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64
 
 ESTIMATES = ('gyro', 'accel', 'complementary')
-CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'minseg_tilt.yaml'
+CHECKOUT_CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'minseg_tilt.yaml'
 END_AFTER_SILENCE = 1.5  # s without truth after the scripted session ends the demo
 ARRIVAL_TOLERANCE = 0.002  # s an estimate may be taken before its truth (callback order)
 OFFSET_AFTER = 10  # truth messages received before the live line measures the pairing
+SIM_RATES = (1.0, 1000.0)  # Hz, the sim's rate range (its parameter descriptor)
+
+
+def shipped_config() -> pathlib.Path:
+    """Return the shipped parameter file: the installed package's (colcon), else the checkout's."""
+    try:
+        installed = pathlib.Path(get_package_share_directory('minseg_tilt'))
+    except (PackageNotFoundError, OSError):  # not installed, or no ament environment
+        return CHECKOUT_CONFIG
+    path = installed / 'config' / 'minseg_tilt.yaml'
+    return path if path.is_file() else CHECKOUT_CONFIG
 
 
 class Series:
@@ -218,29 +230,38 @@ def plot(series: dict[str, Series], path: pathlib.Path, truth: np.ndarray | None
     figure.savefig(path, dpi=110)
 
 
-def start_processes(args, link: str, logs: pathlib.Path, scope: Scope,
-                    executor) -> list[subprocess.Popen]:
+def start_processes(args: argparse.Namespace, link: str, logs: pathlib.Path, scope: Scope,
+                    executor: Executor, processes: list[subprocess.Popen]) -> None:
     """
     Start the estimators and the driver, then (once they are up) the sim, if it is used.
 
-    Return the processes in the order they should be stopped: estimators, driver, sim.
+    Each process is added to ``processes`` as soon as it runs, in the order they should be
+    stopped (estimators, driver, sim), so that Ctrl-C during the start stops them all.
     """
     logs.mkdir(parents=True, exist_ok=True)
-    params = ['--params-file', str(CONFIG)]
+    params = ['--params-file', str(shipped_config())]
     commands = [(f'{name}_estimator', params) for name in ESTIMATES]
     commands.append(('driver', [*params, '-p', f'port:={args.port or link}',
                                 '-p', f'nominal_rate:={args.rate}',
                                 '-p', 'reconnect_period:=0.2']))
-    processes = [spawn(name, ros_args, logs) for name, ros_args in commands]
+    for name, ros_args in commands:
+        processes.append(spawn(name, ros_args, logs))
     if args.port is None:
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and not all(
                 scope.count_publishers(f'tilt/{name}') for name in ESTIMATES):
             executor.spin_once(timeout_sec=0.1)
+            if exited(processes):
+                return
         processes.append(spawn('sim', ['-p', f'link:={link}', '-p', f'rate:={args.rate}',
                                        '-p', 'loop:=false', '-p', f'protocol:={args.protocol}'],
                                logs))
-    return processes
+
+
+def exited(processes: list[subprocess.Popen]) -> subprocess.Popen | None:
+    """Return the first process of the pipeline (not the scope) that has ended, else None."""
+    return next((process for process in processes
+                 if process.poll() is not None and process_name(process) != 'scope'), None)
 
 
 def spawn(name: str, ros_args: list[str], logs: pathlib.Path) -> subprocess.Popen:
@@ -305,49 +326,79 @@ def main(args: list[str] | None = None) -> None:
     options = parser.parse_args(args)
     if not 1 <= options.scope_port <= 65535:
         parser.error(f'--scope-port must be in 1 ... 65535, got {options.scope_port}')
+    low, high = SIM_RATES
+    if not low <= options.rate <= high:
+        parser.error(f'--rate must be in {low:g} ... {high:g} Hz, got {options.rate:g}')
+    if options.duration is not None and not 0.0 < options.duration < math.inf:
+        parser.error(f'--duration must be a positive number of seconds, got {options.duration}')
 
     # The sim plays the lab session once (loop false): the true angle of every sample.
     truth_angles = None if options.port else simulate(lab_session(), options.rate).truth
+    logs = options.out / 'logs'
     rclpy.init()
     start = time.monotonic()
     scope = Scope(start)
     executor = SingleThreadedExecutor()
     executor.add_node(scope)
-    workdir = tempfile.mkdtemp(prefix='minseg_demo_')
-    link = os.path.join(workdir, 'minseg')
-    viewer = None if options.no_scope else start_scope(options.scope_port, options.out / 'logs')
-    processes = start_processes(options, link, options.out / 'logs', scope, executor)
-    if viewer is not None:
-        processes.insert(0, viewer)
+    processes: list[subprocess.Popen] = []
+    ended = None
+    with tempfile.TemporaryDirectory(prefix='minseg_demo_') as workdir:
+        try:
+            viewer = None if options.no_scope else start_scope(options.scope_port, logs)
+            if viewer is not None:
+                processes.append(viewer)
+            start_processes(options, os.path.join(workdir, 'minseg'), logs, scope, executor,
+                            processes)
+            ended = run_session(options, scope, executor, processes)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            print()
+            stop_processes(processes)
+            executor.shutdown()
+            scope.destroy_node()
+            rclpy.try_shutdown()
+    if ended is not None:
+        name = process_name(ended)
+        print(f'demo: {name} ended early (exit status {ended.returncode}); see '
+              f'{logs / (name + ".log")}', file=sys.stderr)
+    report(scope.series, options.out / 'demo.png', truth_angles)
+
+
+def run_session(options: argparse.Namespace, scope: Scope, executor: Executor,
+                processes: list[subprocess.Popen]) -> subprocess.Popen | None:
+    """
+    Show the live line until the session ends; return the process that ended early, if any.
+
+    The session ends after ``--duration`` s, when the truth stops (the scripted session is
+    over), or when a process of the pipeline exits.
+    """
     start = scope.start = time.monotonic()  # the session starts with the sim's stream
     print(f'demo: {"real board on " + options.port if options.port else "simulated MinSeg"}; '
           f'node logs in {options.out / "logs"}; Ctrl-C to stop', flush=True)
-    duration = options.duration
     interactive = sys.stdout.isatty()
     last_print = 0.0
-    try:
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-            elapsed = time.monotonic() - start
-            truth_arrivals = scope.series['truth'].t
-            if duration is not None and elapsed >= duration:
-                break
-            if (duration is None and options.port is None and truth_arrivals
-                    and elapsed - truth_arrivals[-1] > END_AFTER_SILENCE):
-                break
-            if elapsed - last_print >= (0.2 if interactive else 2.0):
-                last_print = elapsed
-                end = '\r' if interactive else '\n'
-                print(status_line(scope, elapsed), end=end, flush=True)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        print()
-        stop_processes(processes)
-        executor.shutdown()
-        scope.destroy_node()
-        rclpy.try_shutdown()
-    report(scope.series, options.out / 'demo.png', truth_angles)
+    while rclpy.ok():
+        ended = exited(processes)
+        if ended is not None:
+            return ended
+        executor.spin_once(timeout_sec=0.05)
+        elapsed = time.monotonic() - start
+        truth_arrivals = scope.series['truth'].t
+        if options.duration is not None and elapsed >= options.duration:
+            break
+        if (options.duration is None and options.port is None and truth_arrivals
+                and elapsed - truth_arrivals[-1] > END_AFTER_SILENCE):
+            break
+        if elapsed - last_print >= (0.2 if interactive else 2.0):
+            last_print = elapsed
+            print(status_line(scope, elapsed), end='\r' if interactive else '\n', flush=True)
+    return None
+
+
+def process_name(process: subprocess.Popen) -> str:
+    """Return the executable a process of the pipeline runs (``python -m minseg_tilt.X``)."""
+    return process.args[2].rsplit('.', 1)[-1]
 
 
 def report(series: dict[str, Series], path: pathlib.Path, truth: np.ndarray | None) -> None:

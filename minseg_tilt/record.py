@@ -34,12 +34,11 @@ import time
 from typing import Iterable
 
 from minseg_tilt.bag_format import BAG_VERSION, STORAGES
+from minseg_tilt.spin import command_arguments, init_ros
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import remove_ros_args
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 from rosbags.rosbag2 import Writer, WriterError
@@ -382,11 +381,12 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
 def main(args: list[str] | None = None) -> None:
     """Record until Ctrl-C, SIGTERM or ``--duration``; close the bag cleanly."""
     argv = ['record', *(sys.argv[1:] if args is None else args)]
-    options = parse_arguments(remove_ros_args(argv)[1:])
+    options = parse_arguments(command_arguments(argv, 'record')[1:])
     path = pathlib.Path(options.output or default_bag_name())
     if path.exists():
         print(f'record: {path} exists already; choose another --output', file=sys.stderr)
         sys.exit(2)
+    init_ros(argv, 'record')
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
@@ -400,7 +400,6 @@ def main(args: list[str] | None = None) -> None:
     except BagWriteError as error:
         print(f'record: {error}', file=sys.stderr)
         sys.exit(1)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node = RecordNode(bag, options.topics)
     executor = SingleThreadedExecutor()
     executor.add_node(node)

@@ -17,13 +17,12 @@ from minseg_tilt.scope_address import DEFAULT_HOST, DEFAULT_PORT, is_loopback, p
 from minseg_tilt.scope_jobs import Calibrator
 from minseg_tilt.scope_node import ScopeNode
 from minseg_tilt.scope_page import build
+from minseg_tilt.spin import command_arguments, init_ros
 from nicegui import app, ui
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import remove_ros_args
 
 SPIN_TIMEOUT = 0.1  # s: this rclpy's EventsExecutor busy-loops when spun without a timeout
 
@@ -101,7 +100,7 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
 def main(args: list[str] | None = None) -> None:
     """Serve the scope until Ctrl-C."""
     argv = ['scope', *(sys.argv[1:] if args is None else args)]
-    options = parse_arguments(remove_ros_args(argv)[1:])
+    options = parse_arguments(command_arguments(argv, 'scope')[1:])
     problem = port_problem(options.host, options.port)
     if problem is not None:
         hint = 'choose another with --port' if problem.startswith('cannot serve') else \
@@ -112,7 +111,7 @@ def main(args: list[str] | None = None) -> None:
         print(f'scope: WARNING: serving on {options.host}: anyone who can reach this address '
               'on that network can see the robot and change its parameters', file=sys.stderr)
 
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    init_ros(argv, 'scope')
     node = ScopeNode(options.namespace)
     ros = RosThread(EventsExecutor())
     ros.executor.add_node(node)

@@ -76,6 +76,75 @@ def test_ctrl_c_ends_the_demo_cleanly_with_the_plot_written(tmp_path):
     assert 'live scope' not in output and not (tmp_path / 'logs' / 'scope.log').exists()
 
 
+def writers_of(folder) -> dict[int, str]:
+    """Return {pid: log name} of every process with a log file in ``folder`` open."""
+    found = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            for fd in os.listdir(f'/proc/{entry}/fd'):
+                target = os.readlink(f'/proc/{entry}/fd/{fd}')
+                if target.startswith(str(folder) + os.sep):
+                    found[int(entry)] = os.path.basename(target)
+        except OSError:   # gone, or not ours
+            continue
+    return found
+
+
+def wait_for_writers(folder, names: set[str], timeout: float = 60.0) -> dict[int, str]:
+    """Wait until a process writes each log of ``names``; return {pid: log name}."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = writers_of(folder)
+        if names <= set(found.values()):
+            return found
+        time.sleep(0.1)
+    raise AssertionError(f'no process wrote {names - set(writers_of(folder).values())}')
+
+
+def test_ctrl_c_while_the_pipeline_starts_stops_every_process_it_started(tmp_path):
+    demo = subprocess.Popen(
+        [sys.executable, '-m', 'minseg_tilt.demo', '--out', str(tmp_path), '--no-scope'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    logs = tmp_path / 'logs'
+    wait_for_writers(logs, {'driver.log', 'gyro_estimator.log'})
+    assert not (logs / 'sim.log').exists()   # still starting: the sim comes last
+    os.kill(demo.pid, signal.SIGINT)
+    output, _ = demo.communicate(timeout=60)
+    assert demo.returncode == 0, output
+    assert 'Traceback' not in output
+    assert writers_of(logs) == {}, output
+
+
+def test_a_process_of_the_pipeline_that_dies_ends_the_demo_with_a_line_naming_its_log(tmp_path):
+    demo = subprocess.Popen(
+        [sys.executable, '-m', 'minseg_tilt.demo', '--out', str(tmp_path), '--no-scope'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    logs = tmp_path / 'logs'
+    writers = wait_for_writers(logs, {'sim.log'})
+    os.kill(next(pid for pid, name in writers.items() if name == 'sim.log'), signal.SIGKILL)
+    output, _ = demo.communicate(timeout=60)
+    assert demo.returncode == 0, output
+    assert f'demo: sim ended early (exit status -9); see {logs / "sim.log"}' in output
+    assert 'plot written' in output and 'Traceback' not in output
+    assert writers_of(logs) == {}, output
+
+
+@pytest.mark.parametrize('option, message', [
+    (['--rate', '2000'], '--rate must be in 1 ... 1000 Hz, got 2000'),
+    (['--rate', '0'], '--rate must be in 1 ... 1000 Hz, got 0'),
+    (['--duration', 'inf'], '--duration must be a positive number of seconds, got inf'),
+])
+def test_an_option_out_of_range_is_refused_before_anything_starts(tmp_path, option, message):
+    run = subprocess.run(
+        [sys.executable, '-m', 'minseg_tilt.demo', '--out', str(tmp_path), '--no-scope',
+         *option], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert message in run.stderr and 'Traceback' not in run.stderr
+    assert not (tmp_path / 'logs').exists()
+
+
 def test_demo_on_a_board_port_shows_the_estimates_without_truth(tmp_path):
     with PtyBoard(link=str(tmp_path / 'board')) as board:
         stop = threading.Event()

@@ -162,6 +162,25 @@ def test_bad_params_file_fails_the_start_with_the_reason(tmp_path, body, words):
         assert word.lower() in run.stderr.lower()
 
 
+@pytest.mark.parametrize('executable', ['complementary_estimator', 'calibrate', 'record'])
+@pytest.mark.parametrize('problem', ['missing', 'not yaml'])
+def test_a_params_file_rcl_cannot_read_fails_the_start_in_one_line(tmp_path, executable,
+                                                                    problem):
+    params = tmp_path / 'params.yaml'
+    if problem == 'not yaml':
+        params.write_text('/**:\n  ros__parameters: [1\n')
+    run = subprocess.run(
+        [sys.executable, '-m', f'minseg_tilt.{executable}', '--ros-args', '--params-file',
+         str(params)], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert run.returncode == 2, run.stderr
+    assert 'Traceback' not in run.stderr
+    program = 'minseg_tilt' if executable.endswith('_estimator') else executable
+    assert f'{program}: cannot start: ' in run.stderr
+    assert "Couldn't parse params file" in run.stderr
+    assert '.c:' not in run.stderr.split('cannot start:')[1]   # no C source locations
+    assert [p.name for p in tmp_path.iterdir()] == (['params.yaml'] if params.exists() else [])
+
+
 def test_reset_service_restarts_the_estimate(ros):
     ros.start(GyroEstimatorNode)
     received = ros.collect(Float64, 'tilt/gyro')

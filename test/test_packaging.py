@@ -60,7 +60,11 @@ def test_installed_executable_runs_and_refuses_a_bad_params_file(install, tmp_pa
          '--ros-args', '--params-file', str(bad)],
         capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path)
     assert run.returncode == 2, run.stderr
-    assert 'alpha' in run.stderr and str(site) in run.stderr + str(site)
+    assert 'alpha' in run.stderr
+    imported = subprocess.run(
+        [sys.executable, '-c', 'import minseg_tilt; print(minseg_tilt.__file__)'],
+        capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path)
+    assert imported.stdout.startswith(str(site)), imported.stdout   # the installed copy
 
 
 def test_launch_file_names_installed_executables_and_the_installed_config():
