@@ -551,7 +551,9 @@ def run(options: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     gyro_scale = gyro_counts_per_rad_s(options.gyro_full_scale)
     accel_scale = accel_counts_per_m_s2(options.accel_full_scale)
     rows = measurement_rows(result, gyro_scale, accel_scale)
-    folder = pathlib.Path(options.out or f'analysis_{source.stem or source.name}')
+    resolved = source.resolve()   # `analyze .` is named after the folder it names
+    folder = pathlib.Path(
+        options.out or f'analysis_{resolved.stem if resolved.is_file() else resolved.name}')
     folder.mkdir(parents=True, exist_ok=True)
     write_aligned_csv(result, folder / 'aligned.csv')
     outputs = {'csv': str(folder / 'aligned.csv')}

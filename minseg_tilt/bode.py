@@ -9,6 +9,7 @@ time constant τ = α·Ts/(1−α), with the responses at the frequencies asked 
 import argparse
 import json
 import math
+import os
 import sys
 
 from minseg_tilt.core.estimators import time_constant
@@ -72,8 +73,16 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
     options = parser.parse_args(args)
     if not 0.0 <= options.alpha <= 1.0:
         parser.error('--alpha must be in [0, 1]')
-    if not options.ts > 0.0:
-        parser.error('--ts must be positive')
+    if not 0.0 < options.ts < math.inf:
+        parser.error(f'--ts must be a positive number of seconds, got {options.ts}')
+    if options.out:
+        from matplotlib.backend_bases import FigureCanvasBase
+        suffix = os.path.splitext(options.out)[1].lstrip('.').lower()
+        if suffix not in FigureCanvasBase.get_supported_filetypes():
+            parser.error(f'--out {options.out}: not an image file name (.png, .svg, .pdf, ...)')
+        folder = os.path.dirname(os.path.abspath(options.out))
+        if not os.path.isdir(folder):
+            parser.error(f'--out {options.out}: no folder {folder}')
     if any(f > 0.5 / options.ts for f in options.freq):
         parser.error(f'--freq above the Nyquist frequency {0.5 / options.ts:g} Hz')
     return options

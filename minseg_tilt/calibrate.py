@@ -12,6 +12,7 @@ import argparse
 from dataclasses import dataclass
 import datetime
 import math
+import os
 import sys
 import threading
 import time
@@ -223,8 +224,14 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
     parser.add_argument('--min-samples', type=int, default=100,
                         help='fewest samples accepted (default 100)')
     options = parser.parse_args(args)
-    if not options.duration > 0.0:
-        parser.error('--duration must be positive')
+    if not 0.0 < options.duration < math.inf:
+        parser.error(f'--duration must be a positive number of seconds, got {options.duration}')
+    if not 0.0 <= options.wait < math.inf:
+        parser.error(f'--wait must be 0 or more seconds, got {options.wait}')
+    if options.output:
+        folder = os.path.dirname(os.path.abspath(options.output))
+        if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
+            parser.error(f'--output {options.output}: cannot write in {folder}')
     return options
 
 
@@ -252,8 +259,12 @@ def run(node: CalibrateNode, options: argparse.Namespace, out=sys.stdout) -> int
         header = (f'minseg_tilt calibration {stamp}: {calibration.samples} samples over '
                   f'{calibration.duration:.2f} s\nLoad with: --ros-args --params-file '
                   f'{options.output}')
-        with open(options.output, 'w') as stream:
-            stream.write(parameters_yaml(calibration, header))
+        try:
+            with open(options.output, 'w') as stream:
+                stream.write(parameters_yaml(calibration, header))
+        except OSError as error:
+            print(f'calibrate: cannot write {options.output}: {error.strerror}', file=out)
+            return 1
         print(f'wrote {options.output}', file=out)
     return 0
 

@@ -70,11 +70,28 @@ class PtyBoard:
             self._master, self._slave = master, slave
             self.path = os.ttyname(slave)
             if self.link is not None:
-                temporary = f'{self.link}.{os.getpid()}.tmp'
-                if os.path.lexists(temporary):
-                    os.unlink(temporary)
-                os.symlink(self.path, temporary)
+                self._point_link()
+
+    def _point_link(self) -> None:
+        """
+        Point the link at the open pseudo-terminal, atomically (a reader never sees none).
+
+        Raise ValueError naming the link when it cannot be made (a missing folder, a
+        directory in its place); the pseudo-terminal is closed and nothing is left behind.
+        """
+        temporary = f'{self.link}.{os.getpid()}.tmp'
+        try:
+            if os.path.lexists(temporary):
+                os.unlink(temporary)
+            os.symlink(self.path, temporary)
+            try:
                 os.replace(temporary, self.link)
+            except OSError:
+                os.unlink(temporary)
+                raise
+        except OSError as error:
+            self._close_fds()
+            raise ValueError(f'link {self.link}: {error.strerror}') from error
 
     def close(self) -> None:
         """Unplug for good; calling it again does nothing."""

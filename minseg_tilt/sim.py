@@ -126,7 +126,12 @@ class SimNode(Node):
             self.board.unplug()
             response.message = 'unplugged'
         else:
-            self.board.replug()
+            try:
+                self.board.replug()
+            except ValueError as error:   # the link's folder went away meanwhile
+                response.message = f'cannot plug in: {error}'
+                self.get_logger().error(response.message)
+                return response
             response.message = f'plugged in on {self.board.path}'
         self.get_logger().info(f'cable {response.message}')
         response.success = True

@@ -1,6 +1,7 @@
 """``analyze``: the lab's measurements from bags and CSVs, replay = live, clear input errors."""
 
 import dataclasses
+import io
 import json
 import math
 import pathlib
@@ -8,17 +9,22 @@ import pathlib
 from live_session import ALPHA, GYRO_BIAS, record_live_session, TOPICS
 from matplotlib import image
 from minseg_tilt.analyze import align_by_order, main, parse_arguments, run
-from minseg_tilt.core.analysis import (analyze, ESTIMATORS, make_params, REFERENCE_LABEL,
-                                       SessionData)
+from minseg_tilt.core.analysis import (analyze, ESTIMATORS, make_params, params_from_ros_yaml,
+                                       REFERENCE_LABEL, SessionData)
 from minseg_tilt.core.estimators import EstimatorParams
 from minseg_tilt.core.recordings import load_recording, score
 from minseg_tilt.core.simulation import lab_session, SensorModel, simulate
 from minseg_tilt.record import BagWriter
 import numpy as np
 import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
+from test_bag_recovery import write_session
+import yaml
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RATE = 100.0
@@ -221,6 +227,27 @@ def test_a_csv_that_is_not_a_recording_says_what_is_missing(tmp_path, capsys):
     assert 'missing columns' in failure(capsys, '--csv', str(tmp_path / 'bad.csv'))
 
 
+@pytest.mark.parametrize('sections', [
+    ('complementary_estimator', '/**'), ('/**', 'complementary_estimator'),
+    ('/complementary_estimator', '/**'), ('/**', '/complementary_estimator'),
+])
+def test_the_params_file_sections_apply_in_file_order_as_ros_applies_them(tmp_path, sections):
+    path = tmp_path / 'params.yaml'
+    path.write_text(''.join(f'{key}:\n  ros__parameters:\n    alpha: {value}\n'
+                            for key, value in zip(sections, (0.5, 0.7))))
+    context = Context()
+    rclpy.init(context=context, args=['analyze', '--ros-args', '--params-file', str(path)])
+    try:
+        node = Node('complementary_estimator', context=context,
+                    automatically_declare_parameters_from_overrides=True)
+        applied = node.get_parameter('alpha').value
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    ours = params_from_ros_yaml(yaml.safe_load(path.read_text()))['complementary']['alpha']
+    assert ours == applied == 0.7
+
+
 def test_a_later_params_file_overrides_an_earlier_one(tmp_path):
     data = lab_data(3.0)
     write_bag(tmp_path / 'bag', 'mcap', data)
@@ -355,3 +382,12 @@ def test_a_live_session_recorded_without_truth_is_scored_against_the_smoothed_re
     assert any(line.startswith('best alpha: ') and REFERENCE_LABEL in line
                for line in text.splitlines())
     assert 'recorded tilt/complementary vs replay: match' in text
+
+
+def test_analyze_dot_in_a_bag_folder_names_the_output_after_that_folder(tmp_path, monkeypatch):
+    write_session(tmp_path / 'session_7', 'mcap', 300)
+    monkeypatch.chdir(tmp_path / 'session_7')
+    out = io.StringIO()
+    assert run(parse_arguments(['.', '--no-plots']), out=out) == 0
+    assert (tmp_path / 'session_7' / 'analysis_session_7' / 'aligned.csv').is_file()
+    assert 'wrote analysis_session_7/aligned.csv' in out.getvalue()

@@ -66,3 +66,18 @@ def test_a_frequency_above_nyquist_is_refused(capsys):
     with pytest.raises(SystemExit):
         main(['--ts', '0.04', '--freq', '20', '-o', ''])
     assert 'Nyquist' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('options, message', [
+    (['--ts', 'inf'], '--ts must be a positive number of seconds, got inf'),
+    (['-o', 'no_such_folder/b.png'], '--out no_such_folder/b.png: no folder'),
+    (['-o', 'b.xyz'], '--out b.xyz: not an image file name'),
+])
+def test_options_it_cannot_honour_are_refused_in_one_line(tmp_path, monkeypatch, capsys,
+                                                          options, message):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as ended:
+        main(options)
+    assert ended.value.code == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -153,8 +153,8 @@ def test_calibrate_with_no_data_refuses_and_changes_nothing(ros, tmp_path):
     assert not (tmp_path / 'cal.yaml').exists()
 
 
-def run_command(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, '-m', 'minseg_tilt.calibrate', *args], cwd=ROOT,
+def run_command(*args: str, timeout: float = 60.0, cwd=ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-m', 'minseg_tilt.calibrate', *args], cwd=cwd,
                           env={**os.environ, 'PYTHONPATH': str(ROOT)}, capture_output=True,
                           text=True, timeout=timeout)
 
@@ -184,3 +184,16 @@ def test_the_command_with_nothing_to_listen_to_exits_1_with_the_reason(tmp_path)
     assert 'refused: only 0 samples arrived' in result.stdout
     assert 'Traceback' not in result.stderr
     assert not (tmp_path / 'cal.yaml').exists()
+
+
+@pytest.mark.parametrize('options, message', [
+    (['--duration', 'inf'], '--duration must be a positive number of seconds, got inf'),
+    (['--duration', '0'], '--duration must be a positive number of seconds, got 0.0'),
+    (['--wait', 'nan'], '--wait must be 0 or more seconds, got nan'),
+    (['-o', 'no_such_folder/cal.yaml'], '--output no_such_folder/cal.yaml: cannot write in'),
+])
+def test_options_it_cannot_honour_are_refused_before_listening(tmp_path, options, message):
+    result = run_command(*options, cwd=tmp_path)
+    assert result.returncode == 2
+    assert message in result.stderr and 'Traceback' not in result.stderr
+    assert 'listening' not in result.stdout

@@ -164,8 +164,8 @@ def test_bad_params_file_fails_the_start_with_the_reason(tmp_path, body, words):
 
 @pytest.mark.parametrize('executable', ['complementary_estimator', 'calibrate', 'record'])
 @pytest.mark.parametrize('problem', ['missing', 'not yaml'])
-def test_a_params_file_rcl_cannot_read_fails_the_start_in_one_line(tmp_path, executable,
-                                                                    problem):
+def test_a_params_file_rcl_cannot_read_fails_the_start_in_one_line(
+        tmp_path, executable, problem):
     params = tmp_path / 'params.yaml'
     if problem == 'not yaml':
         params.write_text('/**:\n  ros__parameters: [1\n')

@@ -167,6 +167,17 @@ def test_parameter_change_applies_from_the_next_sample():
     assert estimator.update(0.1, (0, 0, 0), STANDING) == pytest.approx(-math.pi / 2)
 
 
+def test_switching_between_fixed_and_stamped_steps_continues_the_estimate():
+    estimator = GyroIntegrator(EstimatorParams(sample_time=0.0))
+    assert estimator.update(10.0, (1.0, 0, 0), FLAT) == 0.0
+    assert estimator.update(10.5, (1.0, 0, 0), FLAT) == pytest.approx(0.5)
+    estimator.params = EstimatorParams(sample_time=0.04)
+    assert estimator.update(10.6, (1.0, 0, 0), FLAT) == pytest.approx(0.54)
+    estimator.params = EstimatorParams(sample_time=0.0)
+    # the step is taken from the stamp of the last sample, integrated at a fixed step
+    assert estimator.update(10.7, (1.0, 0, 0), FLAT) == pytest.approx(0.64)
+
+
 def test_reset_restarts_each_estimate():
     estimator = ComplementaryFilter()
     estimator.update(0.0, (0, 0, 0), FLAT)

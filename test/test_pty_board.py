@@ -130,3 +130,20 @@ def test_close_leaves_a_link_that_was_repointed_elsewhere(link, tmp_path):
     os.symlink(other, link)
     board.close()
     assert os.readlink(link) == str(other)
+
+
+def open_descriptors() -> set[str]:
+    return set(os.listdir('/proc/self/fd'))
+
+
+@pytest.mark.parametrize('where, reason', [('missing/ttyMINSEG', 'No such file or directory'),
+                                           ('a_folder', 'Is a directory')])
+def test_a_link_that_cannot_be_made_is_refused_naming_it_and_leaves_nothing(
+        tmp_path, where, reason):
+    (tmp_path / 'a_folder').mkdir()
+    before, listing = open_descriptors(), sorted(os.listdir(tmp_path))
+    link = str(tmp_path / where)
+    with pytest.raises(ValueError, match=f'link {link}: {reason}'):
+        PtyBoard(link=link)
+    assert open_descriptors() == before
+    assert sorted(os.listdir(tmp_path)) == listing and os.listdir(tmp_path / 'a_folder') == []

@@ -72,16 +72,16 @@ def params_from_ros_yaml(document: dict) -> dict[str, dict]:
     """
     Return each estimator's parameter values from a ``--params-file`` YAML document.
 
-    ``/**`` applies to every node; a node's own section (e.g. ``complementary_estimator``
-    or ``/complementary_estimator``) overrides it, as ROS applies the file.
+    ``/**`` applies to every node, a node's own section (``complementary_estimator`` or
+    ``/complementary_estimator``) to that node; as ROS applies the file, the sections are
+    taken in the order they appear, a later one overriding an earlier one.
     """
-    def section(key: str) -> dict:
-        entry = document.get(key) or {}
-        return dict(entry.get('ros__parameters') or {}) if isinstance(entry, dict) else {}
-    shared = section('/**')
     values = {}
     for name, (_, _, node) in ESTIMATORS.items():
-        values[name] = {**shared, **section(node), **section('/' + node)}
+        values[name] = {}
+        for key, entry in document.items():
+            if key in ('/**', node, '/' + node) and isinstance(entry, dict):
+                values[name].update(entry.get('ros__parameters') or {})
     return values
 
 

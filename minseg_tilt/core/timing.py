@@ -40,13 +40,19 @@ class SampleTimer:
         """Forget all stamps: the next sample is FIRST."""
         self._last: float | None = None
         self._candidate: float | None = None
-        self._count = 0
 
     def step(self, t: float, sample_time: float, max_gap: float) -> tuple[Step, float]:
-        """Classify the sample stamped ``t`` (s); return the step kind and dt (s)."""
+        """
+        Classify the sample stamped ``t`` (s); return the step kind and dt (s).
+
+        The last stamp is kept with a fixed ``sample_time`` too, so a change between the
+        two policies takes effect on the next sample without re-seeding the estimate.
+        """
         if sample_time > 0.0:
-            self._count += 1
-            return (Step.FIRST, 0.0) if self._count == 1 else (Step.OK, sample_time)
+            first = self._last is None
+            self._last = t
+            self._candidate = None
+            return (Step.FIRST, 0.0) if first else (Step.OK, sample_time)
         if self._last is None:
             self._last = t
             return Step.FIRST, 0.0
