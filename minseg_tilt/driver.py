@@ -9,7 +9,7 @@ import time
 
 from minseg_tilt.core.device_clock import DeviceClock
 from minseg_tilt.core.mounting import AxisRemap
-from minseg_tilt.core.protocol import RawSample, StreamParser
+from minseg_tilt.core.protocol import RawSample, SATURATION_COUNTS, StreamParser
 from minseg_tilt.core.scaling import (accel_counts_per_m_s2, ACCEL_FULL_SCALES_G,
                                       gyro_counts_per_rad_s, GYRO_FULL_SCALES_DPS)
 from minseg_tilt.diagnostics import (CRC_FAILURE_FRACTION, DiagnosticsPublisher, ERROR,
@@ -101,6 +101,11 @@ class Conversion:
         msg.angular_velocity_covariance = np.diag([gyro_var] * 3).ravel()
         msg.linear_acceleration_covariance = np.diag([accel_var] * 3).ravel()
         self._msg = msg
+        self._gyro_var = gyro_var
+        # a clipped axis (Task 7) reads at least full scale, how much more is not known: its
+        # variance becomes the full-scale rate squared, rad²/s²
+        self.clipped_var = math.radians(values['gyro_full_scale_dps']) ** 2
+        self._marked = False
 
     def message(self, sample: RawSample, stamp: float) -> Imu:
         """Return the Imu message of one sample stamped ``stamp`` (s); valid until the next."""
@@ -115,7 +120,18 @@ class Conversion:
         (ax, tx), (ay, ty), (az, tz) = self.accel_terms
         a = msg.linear_acceleration
         a.x, a.y, a.z = accel[ax] * tx, accel[ay] * ty, accel[az] * tz
+        if sample.saturated or self._marked:
+            self._mark_clipped(gyro, (gx, gy, gz))
         return msg
+
+    def _mark_clipped(self, gyro: tuple[int, int, int], sources: tuple[int, int, int]) -> None:
+        """Give each body axis read from a saturated count the clipped variance, else restore."""
+        covariance = self._msg.angular_velocity_covariance
+        self._marked = False
+        for i, source in enumerate(sources):
+            clipped = gyro[source] in SATURATION_COUNTS
+            covariance[4 * i] = self.clipped_var if clipped else self._gyro_var
+            self._marked |= clipped
 
 
 class DriverNode(Node):

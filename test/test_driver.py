@@ -105,6 +105,23 @@ def test_axis_remap_turns_a_rotated_board_into_the_body_frame(ros, board):
         np.testing.assert_allclose(gyro, (-gy, gx, gz), rtol=1e-12)
 
 
+def test_a_saturated_gyro_axis_is_marked_by_its_variance_in_the_message(ros, board):
+    start_driver(ros, board, protocol='binary', axis_remap='-y x z',
+                 angular_velocity_stddev=0.002)
+    received = ros.collect(Imu, 'imu/data_raw', BEST_EFFORT)
+    sent = samples(4)
+    sent[1] = RawSample(accel=(0, 0, 8192), gyro=(100, 32767, 5), seq=1, t_us=5_010_000)
+    sent[2] = RawSample(accel=(0, 0, 8192), gyro=(-32768, 0, -32768), seq=2, t_us=5_020_000)
+    stream(board, [encode_frame(s) for s in sent], received, 4)
+    clipped, normal = math.radians(250.0) ** 2, 0.002 ** 2
+    # body x is −sensor y, body y is sensor x: the variance follows the axis it is read from
+    expected = [(normal,) * 3, (clipped, normal, normal), (normal, clipped, clipped),
+                (normal,) * 3]
+    for msg, variances in zip(received, expected):
+        assert tuple(msg.angular_velocity_covariance[[0, 4, 8]]) == pytest.approx(variances)
+        assert msg.angular_velocity_covariance[1] == 0.0
+
+
 def test_cable_pulled_and_replugged_resumes_the_stream(ros, board):
     driver = start_driver(ros, board, protocol='binary')
     received = ros.collect(Imu, 'imu/data_raw', BEST_EFFORT)

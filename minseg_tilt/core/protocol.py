@@ -29,7 +29,7 @@ _CRC_START = 2
 _CRC_END = FRAME_SIZE - 2
 _SYNC_FIRST = SYNC[0]
 _VERSION_BYTE = 2
-_SATURATION = (INT16_MIN, INT16_MAX)
+SATURATION_COUNTS = (INT16_MIN, INT16_MAX)  # a gyro count at either end is off scale
 _TEXT_INT = re.compile(rb'[ \t]*[+-]?[0-9]+[ \t]*')
 _I2CDEVLIB_PREFIX = b'a/g:'
 
@@ -49,7 +49,7 @@ class RawSample:
     def saturated(self) -> bool:
         """Return True when a gyro axis sits at -32768 or +32767 (the rate is off scale)."""
         gx, gy, gz = self.gyro
-        return gx in _SATURATION or gy in _SATURATION or gz in _SATURATION
+        return gx in SATURATION_COUNTS or gy in SATURATION_COUNTS or gz in SATURATION_COUNTS
 
 
 @dataclass(slots=True)
