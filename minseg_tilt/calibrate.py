@@ -16,6 +16,7 @@ import os
 import sys
 import threading
 import time
+from typing import TextIO
 
 from minseg_tilt.core.calibration import (calibrate, Calibration, CalibrationError,
                                           CalibrationLimits)
@@ -31,6 +32,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.task import Future
 from sensor_msgs.msg import Imu
 
 PARAMETER_NAMES = ('gyro_bias', 'accel_bias_y', 'accel_bias_z')
@@ -51,7 +53,7 @@ class Change:
     reason: str = ''
 
 
-def wait(future, timeout: float) -> bool:
+def wait(future: Future, timeout: float) -> bool:
     """Wait up to ``timeout`` s for a future that another thread's executor completes."""
     deadline = time.monotonic() + timeout
     while not future.done() and time.monotonic() < deadline:
@@ -235,7 +237,7 @@ def parse_arguments(args: list[str]) -> argparse.Namespace:
     return options
 
 
-def run(node: CalibrateNode, options: argparse.Namespace, out=sys.stdout) -> int:
+def run(node: CalibrateNode, options: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     """Listen, measure, apply and write as ``options`` say; return the exit code."""
     gyro_scale = gyro_counts_per_rad_s(options.gyro_full_scale)
     accel_scale = accel_counts_per_m_s2(options.accel_full_scale)

@@ -6,7 +6,7 @@ level; the status takes the worst level and says every finding in words. The thr
 below are the ones docs/live.md documents.
 """
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 import dataclasses
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -59,7 +59,7 @@ def _text(value: object) -> str:
 class DiagnosticsPublisher:
     """Publish one node's status on ``/diagnostics`` every DIAGNOSTIC_PERIOD s."""
 
-    def __init__(self, node: Node, report) -> None:
+    def __init__(self, node: Node, report: Callable[[], DiagnosticStatus]) -> None:
         """Call ``report()`` (which returns a DiagnosticStatus) on a timer of ``node``."""
         self._node = node
         self._report = report

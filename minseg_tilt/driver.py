@@ -7,6 +7,7 @@ import select
 import threading
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from minseg_tilt.core.device_clock import DeviceClock
 from minseg_tilt.core.mounting import AxisRemap
 from minseg_tilt.core.protocol import RawSample, SATURATION_COUNTS, StreamParser
@@ -299,7 +300,7 @@ class DriverNode(Node):
                 raise
             self._stop.set()  # the context went down between the check and the publish
 
-    def diagnose(self):
+    def diagnose(self) -> DiagnosticStatus:
         """
         Return the DiagnosticStatus of the serial link since the last report.
 

@@ -1,10 +1,13 @@
 """Shared plumbing of the estimator nodes: imu/data_raw in, one tilt angle out."""
 
+from collections.abc import Iterable, Sequence
 import dataclasses
 import struct
 import threading
 import time
 
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
 from minseg_tilt.core.estimators import EstimatorParams, PARAMETER_RANGES
 from minseg_tilt.diagnostics import DiagnosticsPublisher, Finding, make_status, OK, WARN
 from minseg_tilt.parameters import check, declare_all, Spec
@@ -39,7 +42,7 @@ ALPHA_SPEC = Spec('alpha', 0.98, 'Complementary filter constant of lab eq. 3.2: 
                   'only, 0 = accelerometer only', '', PARAMETER_RANGES['alpha'])
 
 
-def seconds(stamp) -> float:
+def seconds(stamp: Time) -> float:
     """Return a builtin_interfaces/Time as float seconds."""
     return stamp.sec + stamp.nanosec * 1e-9
 
@@ -83,8 +86,9 @@ class EstimatorNode(Node):
     second gives the input rate and the samples skipped, by reason (see :meth:`diagnose`).
     """
 
-    def __init__(self, node_name: str, estimator_class, topic: str,
-                 specs=BIAS_AND_TIMING_SPECS, *, subscribe: bool = True, **kwargs) -> None:
+    def __init__(self, node_name: str, estimator_class: type, topic: str,
+                 specs: Iterable[Spec] = BIAS_AND_TIMING_SPECS, *, subscribe: bool = True,
+                 **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         self._specs = tuple(specs)
         self._lock = threading.Lock()  # samples may come from the driver's reader thread
@@ -133,13 +137,13 @@ class EstimatorNode(Node):
     def _on_serialized_imu(self, data: bytes) -> None:
         self.on_sample(*imu_sample(data))
 
-    def on_sample(self, t: float, gyro, accel) -> None:
+    def on_sample(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> None:
         """Estimate from one sample: stamp t (s), gyro (rad/s), accel (m/s²), body frame."""
         with self._lock:
             self.received += 1
             self._estimate(t, gyro, accel)
 
-    def _estimate(self, t: float, gyro, accel) -> None:
+    def _estimate(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> None:
         angle = self.estimator.update(t, gyro, accel)
         if angle is not None:
             self._output.data = angle
@@ -152,7 +156,7 @@ class EstimatorNode(Node):
         response.message = 'estimate restarted'
         return response
 
-    def diagnose(self):
+    def diagnose(self) -> DiagnosticStatus:
         """
         Return the DiagnosticStatus of this estimator since the last report.
 

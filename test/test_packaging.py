@@ -78,5 +78,6 @@ def test_launch_file_names_installed_executables_and_the_installed_config():
     assert set(executables) <= set(console_scripts())
     assert "'config'" in source and "'minseg_tilt.yaml'" in source
     assert "DeclareLaunchArgument('port'" in source
+    assert "DeclareLaunchArgument('nominal_rate'" in source
     assert any(isinstance(n, ast.FunctionDef) and n.name == 'generate_launch_description'
                for n in tree.body)

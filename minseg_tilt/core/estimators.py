@@ -85,7 +85,7 @@ def accel_angle(a_y: float, a_z: float, bias_y: float = 0.0, bias_z: float = 0.0
     return math.atan2(a_y - bias_y, a_z - bias_z)
 
 
-def wrap_angle(angle):
+def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
     """Wrap an angle or array of angles (rad) to [-pi, pi)."""
     return (angle + math.pi) % TWO_PI - math.pi
 

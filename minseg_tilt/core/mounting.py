@@ -39,8 +39,3 @@ class AxisRemap:
             raise ValueError(f'axis_remap {text!r} is a mirror image, not a rotation; '
                              'flip the sign of one axis')
         return cls(matrix)
-
-    def apply(self, vector) -> tuple[float, float, float]:
-        """Return the body-frame components of a sensor-frame 3-vector."""
-        x, y, z = self.matrix @ np.asarray(vector, dtype=float)
-        return float(x), float(y), float(z)
