@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
@@ -25,6 +26,7 @@ import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64
 
 ESTIMATES = ('gyro', 'accel', 'complementary')
@@ -231,12 +233,14 @@ def plot(series: dict[str, Series], path: pathlib.Path, truth: np.ndarray | None
 
 
 def start_processes(args: argparse.Namespace, link: str, logs: pathlib.Path, scope: Scope,
-                    executor: Executor, processes: list[subprocess.Popen]) -> None:
+                    executor: Executor, processes: list[subprocess.Popen],
+                    stop: threading.Event) -> None:
     """
     Start the estimators and the driver, then (once they are up) the sim, if it is used.
 
     Each process is added to ``processes`` as soon as it runs, in the order they should be
-    stopped (estimators, driver, sim), so that Ctrl-C during the start stops them all.
+    stopped (estimators, driver, sim), so that Ctrl-C during the start stops them all;
+    ``stop`` (set by Ctrl-C) ends the start between two processes.
     """
     logs.mkdir(parents=True, exist_ok=True)
     params = ['--params-file', str(shipped_config())]
@@ -245,13 +249,15 @@ def start_processes(args: argparse.Namespace, link: str, logs: pathlib.Path, sco
                                 '-p', f'nominal_rate:={args.rate}',
                                 '-p', 'reconnect_period:=0.2']))
     for name, ros_args in commands:
+        if stop.is_set():
+            return
         processes.append(spawn(name, ros_args, logs))
     if args.port is None:
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and not all(
                 scope.count_publishers(f'tilt/{name}') for name in ESTIMATES):
             executor.spin_once(timeout_sec=0.1)
-            if exited(processes):
+            if exited(processes) or stop.is_set():
                 return
         processes.append(spawn('sim', ['-p', f'link:={link}', '-p', f'rate:={args.rate}',
                                        '-p', 'loop:=false', '-p', f'protocol:={args.protocol}'],
@@ -297,6 +303,7 @@ def stop_processes(processes: list[subprocess.Popen]) -> None:
             process.wait(timeout=10)
         except subprocess.TimeoutExpired:
             process.kill()
+            process.wait()
 
 
 def status_line(scope: Scope, elapsed: float) -> str:
@@ -335,7 +342,12 @@ def main(args: list[str] | None = None) -> None:
     # The sim plays the lab session once (loop false): the true angle of every sample.
     truth_angles = None if options.port else simulate(lab_session(), options.rate).truth
     logs = options.out / 'logs'
-    rclpy.init()
+    # Ctrl-C (and SIGTERM) only set a flag the loops check: raised as KeyboardInterrupt in the
+    # middle of starting a process, it would leave that process running unseen
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     start = time.monotonic()
     scope = Scope(start)
     executor = SingleThreadedExecutor()
@@ -348,9 +360,10 @@ def main(args: list[str] | None = None) -> None:
             if viewer is not None:
                 processes.append(viewer)
             start_processes(options, os.path.join(workdir, 'minseg'), logs, scope, executor,
-                            processes)
-            ended = run_session(options, scope, executor, processes)
-        except (KeyboardInterrupt, ExternalShutdownException):
+                            processes, stop)
+            if not stop.is_set():
+                ended = run_session(options, scope, executor, processes, stop)
+        except ExternalShutdownException:
             pass
         finally:
             print()
@@ -366,19 +379,20 @@ def main(args: list[str] | None = None) -> None:
 
 
 def run_session(options: argparse.Namespace, scope: Scope, executor: Executor,
-                processes: list[subprocess.Popen]) -> subprocess.Popen | None:
+                processes: list[subprocess.Popen],
+                stop: threading.Event) -> subprocess.Popen | None:
     """
     Show the live line until the session ends; return the process that ended early, if any.
 
     The session ends after ``--duration`` s, when the truth stops (the scripted session is
-    over), or when a process of the pipeline exits.
+    over), when a process of the pipeline exits, or on Ctrl-C (``stop``).
     """
     start = scope.start = time.monotonic()  # the session starts with the sim's stream
     print(f'demo: {"real board on " + options.port if options.port else "simulated MinSeg"}; '
           f'node logs in {options.out / "logs"}; Ctrl-C to stop', flush=True)
     interactive = sys.stdout.isatty()
     last_print = 0.0
-    while rclpy.ok():
+    while rclpy.ok() and not stop.is_set():
         ended = exited(processes)
         if ended is not None:
             return ended
