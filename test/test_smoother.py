@@ -11,7 +11,7 @@ from minseg_tilt.core.recordings import rms_error_deg, score_mask
 from minseg_tilt.core.scaling import SATURATION_FRACTION
 from minseg_tilt.core.simulation import Hold, lab_session, Move, SensorModel, Session
 from minseg_tilt.core.simulation import simulate, still_session, Sway
-from minseg_tilt.core.smoother import loop_variance, recovery, smooth, steady_state
+from minseg_tilt.core.smoother import recovery, smooth, steady_state
 from minseg_tilt.core.smoother import within_two_sigma
 import numpy as np
 import pytest
@@ -39,14 +39,54 @@ def test_recovery_is_the_closed_loop_of_the_angle_and_bias_model():
     np.testing.assert_allclose(recovery(times, params), expected, atol=1e-12)
 
 
-def test_the_loop_variance_of_the_datasheet_noise_is_the_optimal_filters_own():
-    params = KalmanParams()
+def path_response(params, frequency):
+    """Return H(j·2πf) of the causal filter's accelerometer path (pre-filter and loop)."""
     r, k1 = steady_state(params)
-    assert loop_variance(r, params) == pytest.approx(r * k1, rel=1e-12)
-    # more accelerometer noise than the gains were made for: more variance, linearly
     k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
-    assert loop_variance(4.0 * r, params) - loop_variance(r, params) == pytest.approx(
-        3.0 * r * (k1 * k1 + k2) / (2.0 * k1), rel=1e-9)
+    s = 2j * math.pi * frequency
+    return (k1 * s + k2) / ((params.accel_lowpass_time * s + 1.0) * (s * s + k1 * s + k2))
+
+
+def level(angle):
+    """Return the specific force (N, 3) m/s² of a sensor at rest tilted by angle (rad)."""
+    return 9.80665 * np.column_stack([np.zeros(len(angle)), np.sin(angle), np.cos(angle)])
+
+
+def test_the_accelerometer_path_is_run_forward_and_backward_without_phase_lag():
+    # a still gyro and a slowly swinging accelerometer direction: the result is the swing
+    # times |H|², in phase (the causal path alone would lag it by the phase of H)
+    params = KalmanParams()
+    rate, n, frequency = 100.0, 60000, 0.05
+    t = np.arange(n) / rate
+    angle = 0.1 * np.sin(2.0 * math.pi * frequency * t)
+    tilt = smoother.zero_phase_tilt(np.zeros((n, 3)), level(angle), np.full(n, 1.0 / rate),
+                                    np.zeros(n, dtype=bool), params)
+    gain = abs(path_response(params, frequency)) ** 2
+    assert 0.5 < gain < 0.99
+    middle = slice(n // 4, 3 * n // 4)
+    np.testing.assert_allclose(tilt[middle], gain * angle[middle], rtol=0, atol=1e-3 * 0.1)
+
+
+def test_the_zero_phase_variance_is_what_white_noise_through_the_path_gives():
+    params = KalmanParams()
+    rate, n = 100.0, 400000
+    dt, restart = np.full(n, 1.0 / rate), np.zeros(n, dtype=bool)
+    middle = slice(20000, n - 20000)
+    rng = np.random.default_rng(1)
+    r, _ = steady_state(params)
+    noise = 100.0 * r                               # rad²·s: white accelerometer direction
+    angle = rng.normal(0.0, math.sqrt(noise * rate), n)
+    tilt = smoother.zero_phase_tilt(np.zeros((n, 3)), level(angle), dt, restart, params)
+    expected = smoother.zero_phase_variance(noise, params) - smoother.zero_phase_variance(
+        0.0, params)
+    assert np.var(tilt[middle]) == pytest.approx(expected, rel=0.1)
+    # the gyro's white noise and bias walk (30 times the model's), a still accelerometer
+    white = rng.normal(0.0, params.gyro_noise_density * math.sqrt(rate), n)
+    walk = np.cumsum(rng.normal(0.0, params.gyro_bias_walk / math.sqrt(rate), n))
+    gyro = 30.0 * np.column_stack([white + walk, np.zeros(n), np.zeros(n)])
+    tilt = smoother.zero_phase_tilt(gyro, level(np.zeros(n)), dt, restart, params)
+    expected = 900.0 * smoother.zero_phase_variance(0.0, params)
+    assert np.var(tilt[middle]) == pytest.approx(expected, rel=0.25)
 
 
 def test_smoothing_a_still_sensor_halves_the_forward_variance_and_covers_the_error():
@@ -212,19 +252,10 @@ def test_empty_and_unusable_input_give_nan_without_an_error():
     assert one.tilt[0] == pytest.approx(0.0) and one.std[0] > 0.0
 
 
-# Known shortfall, kept failing on purpose (docs/smoother.md, "Results"): on BROAD 27 both
-# passes share a -0.2 deg offset from the reference and the forward pass's own error happens
-# to cancel part of it, so the smoothed tilt scores 0.344 deg against the forward 0.337 deg.
-WORSE_THAN_FORWARD = {'27_disturbed_phone_vibration_B':
-                      'BROAD 27: smoothed 0.344 deg against its forward pass 0.337 deg'}
-
-
 def shared_recordings() -> list:
-    """Return one pytest param per shared recording, the known shortfall marked xfail."""
+    """Return one pytest param per shared recording."""
     paths = find_recordings(DATA) if DATA.is_dir() else []
-    return [pytest.param(path, id=path.stem, marks=[pytest.mark.xfail(
-        strict=True, reason=WORSE_THAN_FORWARD[path.stem])] if path.stem in WORSE_THAN_FORWARD
-        else []) for path in paths]
+    return [pytest.param(path, id=path.stem) for path in paths]
 
 
 @pytest.mark.parametrize('path', shared_recordings())

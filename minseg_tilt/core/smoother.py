@@ -1,75 +1,80 @@
 """
 Fixed-interval smoother: the tilt (rad) of a whole recording from every sample around it.
 
-Two-filter form (Fraser and Potter 1969; Mayne 1966). The causal Kalman filter
-(:class:`minseg_tilt.core.kalman.TiltKalman`) runs forward over the samples it keeps, and
-the same filter runs over them time-reversed: stamps t → −t in reverse order, gyro rate
-ω → −ω, and the rate of the step from sample k + 1 back to k is ω(k + 1), the one the
-forward pass integrates over that interval (feeding ω(k) instead puts the backward pass a
-whole step, θ̇·dt, behind the motion). The two estimates use disjoint information (the
-past, the future) and are combined per sample by inverse-variance weighting:
+Two passes of the causal Kalman filter (:class:`minseg_tilt.core.kalman.TiltKalman`) run
+over the samples it keeps, one forward, one time-reversed: stamps t → −t in reverse order,
+gyro rate ω → −ω, and the rate of the step from sample k + 1 back to k is ω(k + 1), the one
+the forward pass integrates over that interval (feeding ω(k) instead puts the backward pass
+a whole step, θ̇·dt, behind the motion). They give the smoothed tilt in three steps, the
+structure of offlineVQF (Laidig and Seel 2023) with the project's own filter:
 
-* θ = θ_f + P_f/(P_f + P_b)·wrap(θ_b − θ_f),  P = P_f·P_b/(P_f + P_b)  (information adds),
+1. **the gyro bias of both directions**: each pass's learned bias b (3 axes, read from the
+   kernel after every sample, :func:`run_pass`), combined by inverse variance with the
+   kernel's rest-measured bias variances P_b, b = (P_b,b·b_f + P_b,f·b_b)/(P_b,f + P_b,b)
+   (:func:`_smoothed_bias`): a pass that has rested knows its bias, one that has not
+   gives way to it (BROAD 05: its window starts and ends in motion);
+2. **the accelerometer path forward and backward** (:func:`zero_phase_tilt`): in the frame
+   the gyro less that bias propagates, the specific force goes through the causal
+   filter's accelerometer path H(s) = (k₁s + k₂)/((T_f·s + 1)(s² + k₁s + k₂)) (its
+   pre-filter T_f and its angle-and-bias loop, gains k₁, k₂ of the datasheet figures)
+   forward and then backward in time. The result has zero phase and magnitude |H|²: the
+   causal filter's rejection of the accelerometer's disturbance twice over, without its
+   lag. (Averaging a forward and a backward estimate instead, the two-filter form this
+   module used before, gives Re H: zero phase too, but only the roll-off of one pass.)
+   A clipped gyro rate (Task 7) or a gap restarts it: the rotation is not known there;
+3. **inside a run of clipped samples** neither direction knows the rotation: there the
+   smoothed angle is the Brownian bridge between the smoothed angles at the run's two ends
+   (its mean is the linear interpolation in time), the exact smoother of a random-walk
+   angle whose rate is unknown.
 
-exact for the linear-Gaussian model of the filter, the per-axis angle with a random-walk
-gyro bias observed by the accelerometer direction, in which the forward and backward
-filters are independent given the state. Each pass's angle variance (rad²) follows that
-model in closed form, as the filter's gains do:
+Its standard deviation (rad) comes from the two passes. Each pass's angle variance (rad²)
+follows the filter's per-axis model (the angle with a random-walk gyro bias, observed by
+the accelerometer direction) in closed form, as the filter's gains do:
 
 * steady state P_ss = r·k₁, r = (N_a/g)² (rad²·s), k₁ = √(q_g/r + 2√(q_b/r)) (1/s), the
   continuous-time Riccati solution for q_g = N_g², q_b = K_b²;
 * after a seed (the first sample, a restart after a gap) the variance of an unknown
   constant angle and bias fitted to n samples of variance r/dt, 2(2n − 1)/(n(n + 1))·r/dt;
-* after a sample with a clipped gyro axis (Task 7: the filter takes the accelerometer's
-  direction there, variance r/dt) that variance decaying as the steady-state loop of the
-  model corrects it, (r/dt)·e(t)², e(t) of :func:`recovery`, added to the larger of the two
-  above;
+* after a sample with a clipped gyro axis (the filter takes the accelerometer's direction
+  there, variance r/dt) that variance decaying as the steady-state loop of the model
+  corrects it, (r/dt)·e(t)², e(t) of :func:`recovery`, added to the larger of the two
+  above.
 
-so where one pass has just started or has just come out of a clipped stretch the other
-carries the estimate. The filter's adaptive parts are not in that per-axis model, and the
-time-reversed recording does not give them the mirror image of the forward pass: a pass
-that starts in motion has measured no bias at rest yet. Each pass's own state says so, read
-from the kernel after every sample (:func:`run_pass`), and adds to its variance (its
-"drift", :func:`_drift_variances`):
+The filter's adaptive parts are not in that model, and the time-reversed recording does
+not give them the mirror image of the forward pass. Each pass's own state adds its
+"drift" (:func:`_drift_variances`):
 
-* what it does not know of the gyro bias, P_b·m/(P_b + m): P_b the kernel's rest-measured
-  bias variance, m = σ_s²·⟨|ω|²⟩ what motion tells (the scale error the filter weighs its
-  motion learning against), sized by the passes' bias disagreement ⟨(b_b − b_f)²⟩ (the
-  variance of the sum of two independent errors) and turned into angle by 1/k₁²;
+* what it does not know of the gyro bias, P_b·m/(P_b + m): m = σ_s²·⟨|ω|²⟩ what motion
+  tells (the scale error the filter weighs its motion learning against), sized by the
+  passes' bias disagreement ⟨(b_b − b_f)²⟩ and turned into angle by 1/k₁²;
 * the lag of its accelerometer pre-filter, (T_f·(b_x − b_r,x))², which turns with the rest
   bias b_r while the learned bias b already knows better (a pass that never rested).
-
-So a pass that has not rested gives way to one that has (BROAD 05: its window ends in
-motion). Inside a run of clipped samples neither pass knows the rotation: there the
-smoothed angle is the Brownian bridge between the smoothed angles at the run's two ends (its
-mean is the linear interpolation in time), the exact smoother of a random-walk angle whose
-rate is unknown.
 
 The datasheet noise figures give the variance's shape, not its size: motion and a real
 sensor's errors are far larger than white noise of density N_a. The size is measured from
 the data by covariance matching on the one quantity whose variance the model predicts
 without a truth, the disagreement d = wrap(θ_b − θ_f), of variance P_f + P_b: the model's
 variances are scaled by c = ⟨d²⟩/⟨P_f + P_b⟩ averaged over CONSISTENCY_WINDOW filter time
-constants 1/k₁ about each sample, and never below the datasheet (c ≥ 1); the drift
-terms are added to the scaled variances (d² is not reduced by them: where one pass's drift
-explains d the other's σ stays conservative, since d then says nothing of it). An error the two
-passes share does not show in d: the accelerometer's disturbance (motion, taps, vibration)
-both see around the sample. For it the variance gets the model's own smoothed variance for
-white accelerometer noise of the power the data show, the residual ε = θ_a − θ (θ_a =
-atan2(a_y, a_z) less the offsets) averaged over the same window, r' = ⟨ε²⟩·dt (rad²·s): half
-the loop's Lyapunov variance (:func:`loop_variance`). Where the disturbance is white it is
-counted twice (σ is then conservative); a wrong accelerometer offset, a scale error or a
-timing error of the reference is in neither term.
+constants 1/k₁ about each sample, and never below the datasheet (c ≥ 1); the drift terms
+are added, and the two passes' variances combine as information adds,
+P = P_f·P_b/(P_f + P_b). An error both directions share does not show in d: the
+accelerometer's disturbance (motion, taps, vibration) around the sample. For it the
+variance gets the zero-phase path's own variance for white accelerometer noise of the
+power the data show (:func:`zero_phase_variance`), the residual ε = θ_a − θ (θ_a =
+atan2(a_y, a_z) less the offsets) averaged over the same window, r' = ⟨ε²⟩·dt (rad²·s).
+Where the disturbance is white it is counted in both terms (σ is then conservative); a
+wrong accelerometer offset, a scale error or a timing error of the reference is in
+neither.
 
 A gyro whose full scale is not configured (gyro_full_scale 0) has its clipping level
 found once over the whole recording (:func:`recording_clip_level`) for both passes: the
 filter's causal search would let the reversed pass, whose past differs, find a level where
 the gyro never clipped.
 
-Both passes see exactly the samples the forward filter keeps (finite, non-zero
+Every step sees exactly the samples the forward filter keeps (finite, non-zero
 acceleration, a usable stamp: :mod:`minseg_tilt.core.timing`), so gaps, non-positive steps
-and non-finite samples are handled as the filter handles them; a sample neither pass
-estimates is NaN in both outputs.
+and non-finite samples are handled as the filter handles them; a sample the forward
+filter does not estimate is NaN in every output.
 """
 
 from dataclasses import dataclass, replace
@@ -154,19 +159,29 @@ def pass_variance(since_seed: np.ndarray, since_clip: np.ndarray, dt: np.ndarray
     return np.maximum(r * k1, fitted) + left
 
 
-def loop_variance(noise: np.ndarray, params: KalmanParams) -> np.ndarray:
+def zero_phase_variance(noise: np.ndarray, params: KalmanParams) -> np.ndarray:
     """
-    Return one pass's angle variance (rad²) with accelerometer noise of PSD ``noise`` (rad²·s).
+    Return the angle variance (rad²) of :func:`zero_phase_tilt` for white accelerometer noise.
 
-    The Lyapunov solution of the steady-state loop (gains k₁, k₂ of the datasheet figures)
-    driven by gyro noise q_g, bias walk q_b and white accelerometer noise r':
-    P = ((k₁² + k₂)·r' + q_g + q_b/k₂)/(2k₁), which is r·k₁ for r' = r (the optimal filter).
+    ``noise`` is its PSD r' (rad²·s). The estimate is G + |H|²·(A − G) (G the gyro's angle,
+    A the accelerometer's), so its error is |H|² of the accelerometer noise plus 1 − |H|²
+    of the gyro's integrated noise (PSD q_g/ω² + q_b/ω⁴): P = r'·∫|H|⁴ dω/2π +
+    ∫(1 − |H|²)²·(q_g/ω² + q_b/ω⁴) dω/2π, integrated numerically once.
     """
     r, k1 = steady_state(params)
     k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
-    q_g, q_b = params.gyro_noise_density ** 2, params.gyro_bias_walk ** 2
-    bias = q_b / k2 if k2 > 0.0 else 0.0
-    return ((k1 * k1 + k2) * np.asarray(noise, dtype=float) + q_g + bias) / (2.0 * k1)
+    lowpass = params.accel_lowpass_time
+    corner = max(k1, math.sqrt(k2), 1.0 / lowpass if lowpass > 0.0 else 0.0)
+    omega = np.logspace(-6.0, 4.0, 4001) * corner        # rad/s
+    s = 1j * omega
+    response = (k1 * s + k2) / ((lowpass * s + 1.0) * (s * s + k1 * s + k2))
+    gain = np.abs(response) ** 2                            # |H|²
+    gyro = params.gyro_noise_density ** 2 / omega ** 2 + params.gyro_bias_walk ** 2 / omega ** 4
+
+    def integral(values):   # ∫ dω/2π over ω ∈ (−∞, ∞) of an even function, dω = ω·d ln ω
+        return 2.0 * float(np.trapezoid(values * omega, np.log(omega))) / (2.0 * math.pi)
+    return (integral(gain ** 2) * np.asarray(noise, dtype=float)
+            + integral((1.0 - gain) ** 2 * gyro))
 
 
 def _since(event: np.ndarray, clock: np.ndarray) -> np.ndarray:
@@ -220,7 +235,7 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     if len(kept) == 0:
         return Smoothed(tilt, std, forward, backward)
     ahead = PassRun(*(values[finite] for values in (ahead.tilt, ahead.bias, ahead.bias_var,
-                                                    ahead.rest_bias)))
+                                                    ahead.rest_bias, ahead.bias_yz)))
     forward[kept] = ahead.tilt
     tk, rate, a = t[kept], gyro[kept], accel[kept]
     seed, last, dt = _stretches(tk, p)
@@ -253,15 +268,16 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
                      np.maximum(excess, 1.0), 1.0)
     variance_f = scale * model_f + drift_f
     variance_b = scale * model_b + drift_b
-    weight_b = np.where(both, variance_f / (variance_f + variance_b), 0.0)
     combined = np.where(both, variance_f * variance_b / (variance_f + variance_b), variance_f)
-    tilt_kept = wrap_angle(ahead.tilt + weight_b * disagreement)
+    # the tilt: the gyro less the bias of both passes, the accelerometer path both ways
+    bias = _smoothed_bias(ahead, behind, both)
+    offsets = np.array([0.0, p.accel_bias_y, p.accel_bias_z])
+    tilt_kept = zero_phase_tilt(rate - bias, a - offsets, dt, seed | clipped_f, p)
     _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, p)
     # the accelerometer's disturbance as the model sees it: white, of the residual's power
-    residual = wrap_angle(np.arctan2(a[:, 1] - p.accel_bias_y, a[:, 2] - p.accel_bias_z)
-                          - tilt_kept)
+    residual = wrap_angle(np.arctan2(a[:, 1] - offsets[1], a[:, 2] - offsets[2]) - tilt_kept)
     power = _window_mean(residual ** 2, np.ones(len(kept)), half_width) * dt   # rad²·s
-    combined += 0.5 * loop_variance(power, p)
+    combined += zero_phase_variance(power, p)
     tilt[kept] = tilt_kept
     std[kept] = np.sqrt(combined)
     return Smoothed(tilt, std, forward, backward)
@@ -275,6 +291,7 @@ class PassRun:
     bias: np.ndarray        # (N,) rad/s, the learned x gyro bias b_x after the sample
     bias_var: np.ndarray    # (N,) rad²/s², P_b: what no rest has told of the bias
     rest_bias: np.ndarray   # (N,) rad/s, the rest bias b_r,x the pre-filter turns with
+    bias_yz: np.ndarray     # (N, 2) rad/s, the learned y and z gyro biases
 
 
 def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
@@ -289,13 +306,13 @@ def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     n = len(t)
     steps, dt = classify_steps(t, params.sample_time, params.max_gap)
     used = np.flatnonzero(steps <= Step.RESTART)
-    out = [np.full(n, np.nan) for _ in range(4)]
+    out = [np.full(n, np.nan) for _ in range(4)] + [np.full((n, 2), np.nan)]
     if len(used) == 0:
         return PassRun(*out)
     x, c = initial_state(params), coefficients(params)
     if not COMPILED:
         x, c = x.tolist(), c.tolist()
-    figures = [np.empty(len(used)) for _ in range(4)]
+    figures = [np.empty(len(used)) for _ in range(4)] + [np.empty((len(used), 2))]
     _run(x, c, steps[used] == Step.OK, dt[used], np.ascontiguousarray(gyro[used]),
          np.ascontiguousarray(accel[used]), *figures)
     for target, values in zip(out, figures):
@@ -304,14 +321,155 @@ def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
 
 
 @njit
-def _run(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias) -> None:
-    """Run the kernel's step over every sample; write θ (rad), b_x (rad/s), P_b and b_r,x."""
+def _run(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bias_yz) -> None:
+    """Run the kernel's step over every sample; write θ (rad), b (rad/s), P_b and b_r,x."""
     for i in range(len(dt)):
         angle[i] = kernel.step(x, c, ok[i], dt[i], gyro[i, 0], gyro[i, 1], gyro[i, 2],
                                accel[i, 0], accel[i, 1], accel[i, 2])
         bias[i] = x[BIAS_X]
         bias_var[i] = x[BIAS_VARIANCE]
         rest_bias[i] = x[REST_BIAS_X]
+        bias_yz[i, 0] = x[BIAS_X + 1]
+        bias_yz[i, 1] = x[BIAS_X + 2]
+
+
+def _smoothed_bias(ahead: PassRun, behind: PassRun, both: np.ndarray) -> np.ndarray:
+    """
+    Return the gyro bias (N, 3) rad/s of both passes, weighted by what each measured at rest.
+
+    b = (P_b,b·b_f + P_b,f·b_b)/(P_b,f + P_b,b), the inverse-variance combination of the
+    two passes' bias estimates with the kernel's rest-measured variances P_b (what
+    offlineVQF does with its bias covariances); ``behind`` is the backward pass in its own
+    (reversed) order, whose bias is −b (it runs on −ω). The forward pass's alone where the
+    backward pass has none.
+    """
+    reverse = slice(None, None, -1)
+    forward = np.column_stack([ahead.bias, ahead.bias_yz])
+    backward = -np.column_stack([behind.bias, behind.bias_yz])[reverse]
+    var_f, var_b = ahead.bias_var, behind.bias_var[reverse]
+    total = var_f + var_b
+    weight_b = np.where(total > 0.0, var_f / np.where(total > 0.0, total, 1.0), 0.5)
+    weight_b = np.where(both, weight_b, 0.0)[:, None]
+    return forward + weight_b * np.where(both[:, None], backward - forward, 0.0)
+
+
+def zero_phase_tilt(rate: np.ndarray, accel: np.ndarray, dt: np.ndarray, restart: np.ndarray,
+                    params: KalmanParams) -> np.ndarray:
+    """
+    Return the tilt (rad) of the filter's accelerometer path run forward and backward.
+
+    ``rate`` (N, 3) rad/s is the gyro less its bias, ``accel`` (N, 3) m/s² the specific
+    force less its offsets, ``dt`` (N,) s the step into each sample, ``restart`` True where
+    that step is not integrated (a seed, a gap, a clipped rate: the rotation is not known
+    there). In the frame the gyro propagates (every state vector turned by the step's
+    rotation exp(−[ω·dt]×), as the filter turns its own), the specific force goes through
+    the causal filter's accelerometer path H(s) = (k₁s + k₂)/((T_f·s + 1)(s² + k₁s + k₂))
+    (the pre-filter T_f, then the angle-and-bias loop of gains k₁, k₂), and the result
+    through the same path backward in time: zero phase, magnitude |H|². This is
+    offlineVQF's structure (Laidig and Seel 2023: the inertial-frame accelerometer
+    low-passed forward and backward, the gyro integrated with the bias of both directions)
+    with the project's own filter as the low pass.
+
+    The ends of a stretch (between restarts) have data on one side only. A first backward
+    run over the specific force (growing-memory gains after each restart, as the causal
+    filter's after its seed) reaches each stretch's first sample with a full memory: the
+    forward run starts there from that run's state instead of from one sample, and the
+    final backward run starts at each stretch's last sample from the forward run's state.
+    So both ends are carried by the run that arrives there with a full memory, and away
+    from them the result is the forward-backward filtering alone.
+    """
+    r, k1 = steady_state(params)
+    k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
+    lowpass = params.accel_lowpass_time
+    n = len(dt)
+    reverse = slice(None, None, -1)
+    rate = np.ascontiguousarray(rate, dtype=float)
+    dt = np.ascontiguousarray(dt, dtype=float)
+    restart = np.ascontiguousarray(restart, dtype=bool)
+    restart[:1] = True
+    # the backward runs: the step from sample k + 1 back to k undoes step k + 1
+    rate_b = np.ascontiguousarray(np.roll(rate, -1, axis=0)[reverse])
+    dt_b = np.ascontiguousarray(np.roll(dt, -1)[reverse])
+    restart_b = np.ascontiguousarray(np.roll(restart, -1)[reverse])
+    restart_b[:1] = True
+    y, z = np.empty((n, 3)), np.empty((n, 3))
+    signal = np.ascontiguousarray(np.asarray(accel, dtype=float)[reverse])
+    _path(rate_b, signal, dt_b, restart_b, k1, k2, lowpass, -1.0, signal, signal, False, y, z)
+    seed_y, seed_z = np.ascontiguousarray(y[reverse]), np.ascontiguousarray(-z[reverse])
+    y, z = np.empty((n, 3)), np.empty((n, 3))
+    _path(rate, np.ascontiguousarray(accel, dtype=float), dt, restart, k1, k2, lowpass, 1.0,
+          seed_y, seed_z, True, y, z)
+    seed_y, seed_z = np.ascontiguousarray(y[reverse]), np.ascontiguousarray(-z[reverse])
+    _path(rate_b, seed_y, dt_b, restart_b, k1, k2, lowpass, -1.0, seed_y, seed_z, True, y, z)
+    return np.arctan2(y[reverse, 1], y[reverse, 2])
+
+
+@njit
+def _path(rate, signal, dt, restart, k1, k2, lowpass_time, sign, seed_y, seed_z, seeded,
+          out_y, out_z) -> None:
+    """
+    Run H(s) of :func:`zero_phase_tilt` over 3-vectors in the gyro-propagated frame.
+
+    Each step turns the pre-filter f, the estimate y and its rate z by exp(∓[ω·dt]×) (sign
+    +1 forward in time, −1 backward); f = (1 − k_f)·f + k_f·a, y⁻ = y + dt·z,
+    e = f − y⁻, y = y⁻ + g₁·e, z = z + g₂·e with k_f = 1 − exp(−dt/T_f), g₁ = 1 − exp(−k₁dt),
+    g₂ = k₂dt. On a restart, ``seeded``: f = y = seed_y, z = seed_z and the steady gains
+    go on; else f = y = the signal, z = 0, and the growing-memory gains of n samples,
+    max(g₁, 2(2n − 1)/(n(n + 1))) and max(g₂, 6/(n(n + 1)dt)), take over until they fall
+    below the steady ones.
+    """
+    f = np.zeros(3)
+    y = np.zeros(3)
+    z = np.zeros(3)
+    count = 0.0
+    for i in range(len(dt)):
+        if restart[i]:
+            for j in range(3):
+                f[j] = y[j] = seed_y[i, j] if seeded else signal[i, j]
+                z[j] = seed_z[i, j] if seeded else 0.0
+                out_y[i, j], out_z[i, j] = y[j], z[j]
+            count = math.inf if seeded else 1.0
+            continue
+        step = dt[i]
+        turn = -sign * step
+        px, py, pz = turn * rate[i, 0], turn * rate[i, 1], turn * rate[i, 2]
+        f[0], f[1], f[2] = _rotated(px, py, pz, f[0], f[1], f[2])
+        y[0], y[1], y[2] = _rotated(px, py, pz, y[0], y[1], y[2])
+        z[0], z[1], z[2] = _rotated(px, py, pz, z[0], z[1], z[2])
+        k_f = -math.expm1(-step / lowpass_time) if lowpass_time > 0.0 else 1.0
+        g1 = -math.expm1(-k1 * step)
+        g2 = k2 * step
+        if count < math.inf:
+            count += 1.0
+            memory = count * (count + 1.0)
+            g1 = min(max(g1, 2.0 * (2.0 * count - 1.0) / memory), 1.0)
+            g2 = max(g2, 6.0 / (memory * step))
+        for j in range(3):
+            f[j] = (1.0 - k_f) * f[j] + k_f * signal[i, j]
+            predicted = y[j] + step * z[j]
+            error = f[j] - predicted
+            y[j] = predicted + g1 * error
+            z[j] += g2 * error
+            out_y[i, j], out_z[i, j] = y[j], z[j]
+
+
+@njit
+def _rotated(px: float, py: float, pz: float, wx: float, wy: float,
+             wz: float) -> tuple[float, float, float]:
+    """Return exp([p]×)·w (Rodrigues), p in rad."""
+    theta2 = px * px + py * py + pz * pz
+    if theta2 < 1e-4:   # the series to θ⁶: exact in double below 0.01 rad
+        s = 1.0 - theta2 / 6.0 * (1.0 - theta2 / 20.0 * (1.0 - theta2 / 42.0))
+        k = 0.5 * (1.0 - theta2 / 12.0 * (1.0 - theta2 / 30.0 * (1.0 - theta2 / 56.0)))
+    else:
+        theta = math.sqrt(theta2)
+        s = math.sin(theta) / theta
+        k = (1.0 - math.cos(theta)) / theta2
+    dot = k * (px * wx + py * wy + pz * wz)
+    kappa = 1.0 - k * theta2
+    return (kappa * wx + s * (py * wz - pz * wy) + dot * px,
+            kappa * wy + s * (pz * wx - px * wz) + dot * py,
+            kappa * wz + s * (px * wy - py * wx) + dot * pz)
 
 
 def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams:
