@@ -380,59 +380,58 @@ def zero_phase_tilt(rate: np.ndarray, accel: np.ndarray, dt: np.ndarray, restart
     """
     r, k1 = steady_state(params)
     k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
-    lowpass = params.accel_lowpass_time
-    n = len(dt)
-    reverse = slice(None, None, -1)
     rate = np.ascontiguousarray(rate, dtype=float)
+    accel = np.ascontiguousarray(accel, dtype=float)
     dt = np.ascontiguousarray(dt, dtype=float)
     restart = np.ascontiguousarray(restart, dtype=bool)
-    restart[:1] = True
-    # the backward runs: the step from sample k + 1 back to k undoes step k + 1
-    rate_b = np.ascontiguousarray(np.roll(rate, -1, axis=0)[reverse])
-    dt_b = np.ascontiguousarray(np.roll(dt, -1)[reverse])
-    restart_b = np.ascontiguousarray(np.roll(restart, -1)[reverse])
-    restart_b[:1] = True
-    y, z = np.empty((n, 3)), np.empty((n, 3))
-    signal = np.ascontiguousarray(np.asarray(accel, dtype=float)[reverse])
-    _path(rate_b, signal, dt_b, restart_b, k1, k2, lowpass, -1.0, signal, signal, False, y, z)
-    seed_y, seed_z = np.ascontiguousarray(y[reverse]), np.ascontiguousarray(-z[reverse])
-    y, z = np.empty((n, 3)), np.empty((n, 3))
-    _path(rate, np.ascontiguousarray(accel, dtype=float), dt, restart, k1, k2, lowpass, 1.0,
-          seed_y, seed_z, True, y, z)
-    seed_y, seed_z = np.ascontiguousarray(y[reverse]), np.ascontiguousarray(-z[reverse])
-    _path(rate_b, seed_y, dt_b, restart_b, k1, k2, lowpass, -1.0, seed_y, seed_z, True, y, z)
-    return np.arctan2(y[reverse, 1], y[reverse, 2])
+    first_y, first_z = np.empty_like(accel), np.empty_like(accel)
+    _path(rate, accel, dt, restart, k1, k2, params.accel_lowpass_time, True,
+          accel, accel, False, first_y, first_z)
+    ahead_y, ahead_z = np.empty_like(accel), np.empty_like(accel)
+    _path(rate, accel, dt, restart, k1, k2, params.accel_lowpass_time, False,
+          first_y, first_z, True, ahead_y, ahead_z)
+    _path(rate, ahead_y, dt, restart, k1, k2, params.accel_lowpass_time, True,
+          ahead_y, ahead_z, True, first_y, first_z)
+    return np.arctan2(first_y[:, 1], first_y[:, 2])
 
 
 @njit
-def _path(rate, signal, dt, restart, k1, k2, lowpass_time, sign, seed_y, seed_z, seeded,
+def _path(rate, signal, dt, restart, k1, k2, lowpass_time, backward, seed_y, seed_z, seeded,
           out_y, out_z) -> None:
     """
     Run H(s) of :func:`zero_phase_tilt` over 3-vectors in the gyro-propagated frame.
 
-    Each step turns the pre-filter f, the estimate y and its rate z by exp(∓[ω·dt]×) (sign
-    +1 forward in time, −1 backward); f = (1 − k_f)·f + k_f·a, y⁻ = y + dt·z,
-    e = f − y⁻, y = y⁻ + g₁·e, z = z + g₂·e with k_f = 1 − exp(−dt/T_f), g₁ = 1 − exp(−k₁dt),
-    g₂ = k₂dt. On a restart, ``seeded``: f = y = seed_y, z = seed_z and the steady gains
-    go on; else f = y = the signal, z = 0, and the growing-memory gains of n samples,
-    max(g₁, 2(2n − 1)/(n(n + 1))) and max(g₂, 6/(n(n + 1)dt)), take over until they fall
-    below the steady ones.
+    Forward in time, the step into sample i turns the pre-filter f, the estimate y and its
+    rate z by exp(−[ω(i)·dt(i)]×) (the filter's own rotation); ``backward``, the step from
+    i + 1 back to i undoes step i + 1 and z is the rate in reversed time. Then
+    f = (1 − k_f)·f + k_f·a, y⁻ = y + dt·z, e = f − y⁻, y = y⁻ + g₁·e, z = z + g₂·e with
+    k_f = 1 − exp(−dt/T_f), g₁ = 1 − exp(−k₁dt), g₂ = k₂dt. A run starts at each restart
+    (``restart`` True on a sample whose step in is not integrated; backward, on the sample
+    before it and on the last one): ``seeded``, from f = y = seed_y and z = seed_z with the
+    steady gains; else from f = y = the signal and z = 0 with the growing-memory gains of
+    n samples, max(g₁, 2(2n − 1)/(n(n + 1))) and max(g₂, 6/(n(n + 1)dt)), until they fall
+    below the steady ones. z is read and written in forward time in both directions.
     """
+    n = len(dt)
     f = np.zeros(3)
     y = np.zeros(3)
     z = np.zeros(3)
     count = 0.0
-    for i in range(len(dt)):
-        if restart[i]:
+    direction = -1.0 if backward else 1.0
+    for m in range(n):
+        i = n - 1 - m if backward else m
+        step_index = i + 1 if backward else i
+        if step_index >= n or step_index == 0 or restart[step_index]:
             for j in range(3):
                 f[j] = y[j] = seed_y[i, j] if seeded else signal[i, j]
-                z[j] = seed_z[i, j] if seeded else 0.0
-                out_y[i, j], out_z[i, j] = y[j], z[j]
+                z[j] = direction * seed_z[i, j] if seeded else 0.0
+                out_y[i, j], out_z[i, j] = y[j], direction * z[j]
             count = math.inf if seeded else 1.0
             continue
-        step = dt[i]
-        turn = -sign * step
-        px, py, pz = turn * rate[i, 0], turn * rate[i, 1], turn * rate[i, 2]
+        step = dt[step_index]
+        turn = -direction * step
+        px, py, pz = (turn * rate[step_index, 0], turn * rate[step_index, 1],
+                      turn * rate[step_index, 2])
         f[0], f[1], f[2] = _rotated(px, py, pz, f[0], f[1], f[2])
         y[0], y[1], y[2] = _rotated(px, py, pz, y[0], y[1], y[2])
         z[0], z[1], z[2] = _rotated(px, py, pz, z[0], z[1], z[2])
@@ -450,7 +449,7 @@ def _path(rate, signal, dt, restart, k1, k2, lowpass_time, sign, seed_y, seed_z,
             error = f[j] - predicted
             y[j] = predicted + g1 * error
             z[j] += g2 * error
-            out_y[i, j], out_z[i, j] = y[j], z[j]
+            out_y[i, j], out_z[i, j] = y[j], direction * z[j]
 
 
 @njit
