@@ -6,7 +6,8 @@ over the samples it keeps, one forward, one time-reversed: stamps t → −t in 
 gyro rate ω → −ω, and the rate of the step from sample k + 1 back to k is ω(k + 1), the one
 the forward pass integrates over that interval (feeding ω(k) instead puts the backward pass
 a whole step, θ̇·dt, behind the motion). They give the smoothed tilt in three steps, the
-structure of offlineVQF (Laidig and Seel 2023) with the project's own filter:
+structure of the vqf package's offlineVQF (VQF: Laidig and Seel 2023) with the project's
+own filter:
 
 1. **the gyro bias of both directions**: each pass's learned bias b (3 axes, read from the
    kernel after every sample, :func:`run_pass`), combined by inverse variance with the
@@ -365,10 +366,10 @@ def zero_phase_tilt(rate: np.ndarray, accel: np.ndarray, dt: np.ndarray, restart
     rotation exp(−[ω·dt]×), as the filter turns its own), the specific force goes through
     the causal filter's accelerometer path H(s) = (k₁s + k₂)/((T_f·s + 1)(s² + k₁s + k₂))
     (the pre-filter T_f, then the angle-and-bias loop of gains k₁, k₂), and the result
-    through the same path backward in time: zero phase, magnitude |H|². This is
-    offlineVQF's structure (Laidig and Seel 2023: the inertial-frame accelerometer
-    low-passed forward and backward, the gyro integrated with the bias of both directions)
-    with the project's own filter as the low pass.
+    through the same path backward in time: zero phase, magnitude |H|². This is the
+    structure of vqf's offlineVQF (the inertial-frame accelerometer low-passed forward and
+    backward, the gyro integrated with the bias of both directions) with the project's own
+    filter as the low pass.
 
     The ends of a stretch (between restarts) have data on one side only. A first backward
     run over the specific force (growing-memory gains after each restart, as the causal
