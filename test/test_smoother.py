@@ -167,6 +167,27 @@ def test_a_pass_that_never_rested_gives_way_to_one_that_did():
     assert errors['smoothed'] < 1.1 * errors['forward']
 
 
+def test_a_pass_that_has_just_started_gives_its_bias_way_to_the_one_that_has_learned_it():
+    # swinging from the first sample to the last, never at rest, a noisy accelerometer: each
+    # pass learns the bias from motion and is far off at its start; the bias of the other
+    # pass, which has learned it by then, carries both ends
+    rate, n = 100.0, 6000
+    t = np.arange(n) / rate
+    phase = 2.0 * math.pi * 0.3 * t + 0.7
+    angle = 0.5 * np.sin(phase)
+    gyro = np.column_stack([0.5 * 2.0 * math.pi * 0.3 * np.cos(phase), np.zeros(n), np.zeros(n)])
+    accel = level(angle) + np.random.default_rng(3).normal(0.0, 0.5, (n, 3))
+    result = smooth(t, gyro, accel, KalmanParams())
+    start, end = t < 3.0, t > t[-1] - 3.0
+    assert (rms_error_deg(result.tilt, angle, start)
+            < 0.2 * rms_error_deg(result.forward, angle, start))
+    assert (rms_error_deg(result.tilt, angle, end)
+            < 0.3 * rms_error_deg(result.backward, angle, end))
+    mask = score_mask(t, angle)
+    assert rms_error_deg(result.tilt, angle, mask) < 0.7 * rms_error_deg(result.forward, angle,
+                                                                         mask)
+
+
 def test_a_gap_is_not_smoothed_across():
     first, second = still_sim(seconds=10.0, angle=0.0), still_sim(seconds=10.0, angle=-1.0)
     t = np.concatenate([first.t, second.t + 20.0])

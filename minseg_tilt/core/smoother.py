@@ -271,12 +271,17 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     variance_b = scale * model_b + drift_b
     combined = np.where(both, variance_f * variance_b / (variance_f + variance_b), variance_f)
     # the tilt: the gyro less the bias of both passes, the accelerometer path both ways
-    bias = _smoothed_bias(ahead, behind, both)
     offsets = np.array([0.0, p.accel_bias_y, p.accel_bias_z])
+    accel_tilt = np.arctan2(a[:, 1] - offsets[1], a[:, 2] - offsets[2])
+    bias_variances = _bias_variances(
+        (ahead.tilt, backward_kept), (_counts(seed), _counts(start_b[reverse])[reverse]),
+        (ahead.bias_var, behind.bias_var[reverse]), accel_tilt,
+        _motion_variance(rate, half_width, p), dt, half_width, p)
+    bias = _smoothed_bias(ahead, behind, both, *bias_variances)
     tilt_kept = zero_phase_tilt(rate - bias, a - offsets, dt, seed | clipped_f, p)
     _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, p)
     # the accelerometer's disturbance as the model sees it: white, of the residual's power
-    residual = wrap_angle(np.arctan2(a[:, 1] - offsets[1], a[:, 2] - offsets[2]) - tilt_kept)
+    residual = wrap_angle(accel_tilt - tilt_kept)
     power = _window_mean(residual ** 2, np.ones(len(kept)), half_width) * dt   # rad²·s
     combined += zero_phase_variance(power, p)
     tilt[kept] = tilt_kept
@@ -334,24 +339,69 @@ def _run(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bias_yz) -
         bias_yz[i, 1] = x[BIAS_X + 2]
 
 
-def _smoothed_bias(ahead: PassRun, behind: PassRun, both: np.ndarray) -> np.ndarray:
+def _smoothed_bias(ahead: PassRun, behind: PassRun, both: np.ndarray, variance_f: np.ndarray,
+                   variance_b: np.ndarray) -> np.ndarray:
     """
-    Return the gyro bias (N, 3) rad/s of both passes, weighted by what each measured at rest.
+    Return the gyro bias (N, 3) rad/s of both passes, combined by inverse variance.
 
-    b = (P_b,b·b_f + P_b,f·b_b)/(P_b,f + P_b,b), the inverse-variance combination of the
-    two passes' bias estimates with the kernel's rest-measured variances P_b (what
-    offlineVQF does with its bias covariances); ``behind`` is the backward pass in its own
-    (reversed) order, whose bias is −b (it runs on −ω). The forward pass's alone where the
-    backward pass has none.
+    b = (V_b·b_f + V_f·b_b)/(V_f + V_b) with each pass's bias variance V (rad²/s²,
+    :func:`_bias_variances`), what offlineVQF does with its bias covariances; ``behind`` is
+    the backward pass in its own (reversed) order, whose bias is −b (it runs on −ω). The
+    forward pass's alone where the backward pass has none.
     """
     reverse = slice(None, None, -1)
     forward = np.column_stack([ahead.bias, ahead.bias_yz])
     backward = -np.column_stack([behind.bias, behind.bias_yz])[reverse]
-    var_f, var_b = ahead.bias_var, behind.bias_var[reverse]
-    total = var_f + var_b
-    weight_b = np.where(total > 0.0, var_f / np.where(total > 0.0, total, 1.0), 0.5)
-    weight_b = np.where(both, weight_b, 0.0)[:, None]
+    total = variance_f + variance_b
+    weight_b = np.where(both & (total > 0.0), variance_f / np.where(total > 0.0, total, 1.0),
+                        np.where(both, 0.5, 0.0))[:, None]
     return forward + weight_b * np.where(both[:, None], backward - forward, 0.0)
+
+
+def _bias_variances(tilts: tuple[np.ndarray, np.ndarray], counts: tuple[np.ndarray, np.ndarray],
+                    rest_variances: tuple[np.ndarray, np.ndarray], accel_tilt: np.ndarray,
+                    motion: np.ndarray, dt: np.ndarray, half_width: int,
+                    p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return each pass's bias variance V (rad²/s²) in time order: what rests and motion told.
+
+    Per pass (``tilts`` its angle, rad; ``counts`` its samples since its seed;
+    ``rest_variances`` the kernel's P_b): motion tells the bias as the filter's
+    growing-memory fit does, the slope of a line through n samples of the accelerometer's
+    angle, variance 12·r'/(n(n² − 1)·dt³) with r' = ⟨(θ_a − θ)²⟩·dt (rad²·s) the
+    accelerometer's residual power over the window (θ_a = ``accel_tilt``), plus what the
+    pre-filter's seed leaves in it: the filter seeds f with one sample (error variance
+    r'/dt) that decays as e^(−t/T_f), and a line fitted over T = n·dt s reads it as a slope
+    of about 6·e₀·T_f/T², variance 36·T_f²·(r'/dt)/T⁴. n stops growing where the filter's
+    growing-memory bias gain 6/(n(n + 1)dt) falls to its steady k₂·dt.
+    No better than the gyro's scale error lets motion tell, m = σ_s²·⟨|ω|²⟩ (``motion``),
+    and combined with the rests' P_b as information adds: 1/V = 1/P_b + 1/(fit + m).
+    """
+    r, _ = steady_state(p)
+    k2 = math.sqrt(p.gyro_bias_walk ** 2 / r)
+    steady = math.sqrt(6.0 / k2) / dt if k2 > 0.0 else np.inf
+    lowpass = p.accel_lowpass_time
+    out = []
+    for tilt, count, rest in zip(tilts, counts, rest_variances):
+        residual = np.nan_to_num(wrap_angle(accel_tilt - tilt))
+        power = _window_mean(residual ** 2, np.ones(len(dt)), half_width) * dt   # rad²·s
+        n = np.minimum(count, steady)
+        span = n * dt                                                           # s
+        fit = np.where(n >= 2.0, (12.0 * power / np.maximum(n * (n * n - 1.0) * dt ** 3, TINY)
+                                  + 36.0 * lowpass ** 2 * (power / dt) / np.maximum(
+                                      span ** 4, TINY)), np.inf)
+        learned = fit + motion
+        rest = np.nan_to_num(rest)
+        told = np.isfinite(learned)
+        learned = np.where(told, learned, 0.0)
+        out.append(np.where(told, rest * learned / np.maximum(rest + learned, TINY), rest))
+    return out[0], out[1]
+
+
+def _motion_variance(rate: np.ndarray, half_width: int, p: KalmanParams) -> np.ndarray:
+    """Return m = σ_s²·⟨|ω|²⟩ (rad²/s²): the bias error the gyro's scale error reads as."""
+    return p.gyro_scale_error ** 2 * _window_mean(np.sum(rate ** 2, axis=1),
+                                                  np.ones(len(rate)), half_width)
 
 
 def zero_phase_tilt(rate: np.ndarray, accel: np.ndarray, dt: np.ndarray, restart: np.ndarray,
@@ -518,8 +568,7 @@ def _drift_variances(ahead: PassRun, behind: PassRun, rate: np.ndarray, both: np
     """
     _, k1 = steady_state(p)
     reverse = slice(None, None, -1)
-    motion = p.gyro_scale_error ** 2 * _window_mean(np.sum(rate ** 2, axis=1),
-                                                    np.ones(len(rate)), half_width)
+    motion = _motion_variance(rate, half_width, p)
     bias_var_b = np.where(both, behind.bias_var[reverse], 0.0)
     shapes = []
     for bias_var in (ahead.bias_var, bias_var_b):
