@@ -10,10 +10,11 @@ structure of the vqf package's offlineVQF (VQF: Laidig and Seel 2023) with the p
 own filter:
 
 1. **the gyro bias of both directions**: each pass's learned bias b (3 axes, read from the
-   kernel after every sample, :func:`run_pass`), combined by inverse variance with the
-   kernel's rest-measured bias variances P_b, b = (P_b,b·b_f + P_b,f·b_b)/(P_b,f + P_b,b)
-   (:func:`_smoothed_bias`): a pass that has rested knows its bias, one that has not
-   gives way to it (BROAD 05: its window starts and ends in motion);
+   kernel after every sample, :func:`run_pass`), combined by inverse variance,
+   b = (V_b·b_f + V_f·b_b)/(V_f + V_b) (:func:`_smoothed_bias`), V what the pass's rests
+   (the kernel's P_b) and its motion since its seed told it (:func:`_bias_variances`): a
+   pass that has rested, or has learned longer, carries the bias (BROAD 05: its window
+   starts and ends in motion);
 2. **the accelerometer path forward and backward** (:func:`zero_phase_tilt`): in the frame
    the gyro less that bias propagates, the specific force goes through the causal
    filter's accelerometer path H(s) = (k₁s + k₂)/((T_f·s + 1)(s² + k₁s + k₂)) (its
