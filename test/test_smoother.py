@@ -89,6 +89,26 @@ def test_the_zero_phase_variance_is_what_white_noise_through_the_path_gives():
     assert np.var(tilt[middle]) == pytest.approx(expected, rel=0.25)
 
 
+def test_the_first_second_after_each_restart_is_as_good_as_a_one_sided_filter_with_full_memory():
+    # white accelerometer noise, a restart every 20 s: the first run backward reaches each
+    # stretch's first sample with a full memory and the forward run starts from its state;
+    # started from that one sample instead, the first second errs more than twice as much
+    params = KalmanParams()
+    rate, n, sigma = 100.0, 8000, 0.03
+    dt, restart = np.full(n, 1.0 / rate), np.zeros(n, dtype=bool)
+    restart[::2000] = True
+    first_second = (np.arange(n) % 2000) < 100
+    errors = []
+    for seed in range(20):
+        angle = 0.3 + np.random.default_rng(seed).normal(0.0, sigma, n)
+        tilt = smoother.zero_phase_tilt(np.zeros((n, 3)), level(angle), dt, restart, params)
+        errors.append(np.mean((tilt - 0.3)[first_second] ** 2))
+    omega = np.logspace(-6.0, 4.0, 4001)
+    gain = np.abs(path_response(params, omega / (2.0 * math.pi))) ** 2
+    one_sided = (sigma ** 2 / rate) * np.trapezoid(gain * omega, np.log(omega)) / math.pi
+    assert np.mean(errors) < 1.3 * one_sided
+
+
 def test_smoothing_a_still_sensor_halves_the_forward_variance_and_covers_the_error():
     sim = still_sim()
     result = smooth(sim.t, sim.gyro, sim.accel, KalmanParams(gyro_bias=MODEL.gyro_bias[0]))
