@@ -21,11 +21,12 @@ class RosHarness:
         self.executor = SingleThreadedExecutor(context=self.context)
         self._nodes: list[Node] = []
         self.probe = self.add(Node('test_probe', context=self.context))
+        self._closing = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
-        while self.context.ok():
+        while self.context.ok() and not self._closing.is_set():
             try:
                 self.executor.spin_once(timeout_sec=0.05)
             except Exception:  # noqa: BLE001 - the context went down under us
@@ -78,12 +79,13 @@ class RosHarness:
         return future.result()
 
     def close(self) -> None:
-        """Destroy every node and shut the context down."""
+        """Stop spinning, then destroy every node and shut the context down."""
+        self._closing.set()   # an executor must not lose a node while it waits on it
+        self._thread.join(timeout=5.0)
         for node in reversed(self._nodes):
             self.executor.remove_node(node)
             node.destroy_node()
         self.context.try_shutdown()
-        self._thread.join(timeout=5.0)
         self.executor.shutdown()
 
 
