@@ -1,5 +1,6 @@
 """In-process ROS for tests: a private Context, an executor thread, probes and waits."""
 
+import queue
 import threading
 import time
 
@@ -22,16 +23,32 @@ class RosHarness:
         self._nodes: list[Node] = []
         self.probe = self.add(Node('test_probe', context=self.context))
         self._closing = threading.Event()
+        self._doomed: queue.SimpleQueue = queue.SimpleQueue()  # (node, done) to destroy
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
         while self.context.ok() and not self._closing.is_set():
+            while not self._doomed.empty():   # between two spins: the executor waits on none
+                node, done = self._doomed.get()
+                self._destroy(node)
+                done.set()
             try:
                 self.executor.spin_once(timeout_sec=0.05)
             except Exception:  # noqa: BLE001 - the context went down under us
                 if self.context.ok():
                     raise
+
+    def destroy(self, node: Node) -> None:
+        """Take ``node`` out of the graph now (a node that goes away), between two spins."""
+        done = threading.Event()
+        self._doomed.put((node, done))
+        assert done.wait(10.0), f'{node.get_name()} was not destroyed'
+
+    def _destroy(self, node: Node) -> None:
+        self.executor.remove_node(node)
+        self._nodes.remove(node)
+        node.destroy_node()
 
     def add(self, node: Node) -> Node:
         """Spin ``node`` (made with ``context=harness.context``) and destroy it at the end."""
@@ -82,9 +99,8 @@ class RosHarness:
         """Stop spinning, then destroy every node and shut the context down."""
         self._closing.set()   # an executor must not lose a node while it waits on it
         self._thread.join(timeout=5.0)
-        for node in reversed(self._nodes):
-            self.executor.remove_node(node)
-            node.destroy_node()
+        for node in reversed(list(self._nodes)):
+            self._destroy(node)
         self.context.try_shutdown()
         self.executor.shutdown()
 

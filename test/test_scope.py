@@ -198,9 +198,7 @@ def test_an_estimator_that_leaves_the_graph_is_marked_absent(robot, ros):
     scope, _ = robot
     gyro = next(node for node in ros._nodes if node.get_fully_qualified_name()
                 == '/robot/gyro_estimator')
-    ros.executor.remove_node(gyro)
-    ros._nodes.remove(gyro)
-    gyro.destroy_node()
+    ros.destroy(gyro)
     estimators = {e.name: e for e in scope.estimator_list()}
     assert wait_for(lambda: not estimators['/robot/gyro_estimator'].present, 10.0)
     assert estimators['/robot/complementary_estimator'].present
@@ -243,9 +241,7 @@ def test_the_ros_thread_keeps_spinning_after_a_callback_fails(ros):
 def restart_as(ros, scope, node_class, name):
     """Destroy the node called ``name`` and start a ``node_class`` under that name."""
     old = next(node for node in ros._nodes if node.get_fully_qualified_name() == name)
-    ros.executor.remove_node(old)
-    ros._nodes.remove(old)
-    old.destroy_node()
+    ros.destroy(old)
     assert wait_for(lambda: not scope.estimators[name].present, 10.0)
     namespace, _, leaf = name.rpartition('/')
     return ros.start(node_class, namespace=namespace,
