@@ -39,6 +39,18 @@ def test_recovery_is_the_closed_loop_of_the_angle_and_bias_model():
     np.testing.assert_allclose(recovery(times, params), expected, atol=1e-12)
 
 
+@pytest.mark.parametrize('noise_density', [0.005, 0.015, 0.5])   # deg/s/√Hz
+def test_recovery_is_the_closed_loop_at_any_time_for_any_gyro_noise(noise_density):
+    params = KalmanParams(gyro_noise_density=math.radians(noise_density))
+    r, k1 = steady_state(params)
+    k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
+    loop = np.array([[-k1, -1.0], [k2, 0.0]])
+    times = np.array([0.0, 0.7, 5.0, 60.0, 600.0])
+    expected = [(expm(loop * t) @ [1.0, 0.0])[0] for t in times]
+    np.testing.assert_allclose(recovery(times, params), expected, rtol=1e-9, atol=1e-12)
+    assert np.all(np.isfinite(recovery(np.array([1e4, 1e6]), params)))
+
+
 def path_response(params, frequency):
     """Return H(j·2πf) of the causal filter's accelerometer path (pre-filter and loop)."""
     r, k1 = steady_state(params)
@@ -257,14 +269,48 @@ def test_inside_a_clipped_run_the_angle_is_the_bridge_between_its_ends():
     run = np.flatnonzero(clipped)
     assert len(run) > 5 and np.all(np.diff(run) == 1)   # one run of clipped rates
     before, inside, after = run[0] - 1, run[:-1], run[-1]
-    lam = (sim.t[inside] - sim.t[before]) / (sim.t[after] - sim.t[before])
-    bridge = result.tilt[before] + lam * (result.tilt[after] - result.tilt[before])
-    np.testing.assert_allclose(result.tilt[inside], bridge, atol=1e-12)
+    # the angle follows the rate read (the same clipped rate, less a bias that does not
+    # change over 0.3 s) plus one constant share per step of the angle it missed
+    steps = np.diff(result.tilt[before:after + 1]) - sim.gyro[before + 1:after + 1, 0] * 0.01
+    assert np.ptp(steps) < 1e-6 and abs(steps.mean()) > 1e-3
     assert np.all(result.std[inside] > max(result.std[before], result.std[after]))
     # both passes follow the accelerometer there (tens of degrees off); the bridge a few
     worst = [np.max(np.abs(wrap_angle(x[inside] - sim.truth[inside])))
              for x in (result.tilt, result.forward, result.backward)]
     assert worst[0] < math.radians(8.0) and min(worst[1:]) > 5.0 * worst[0]
+
+
+def spin_session() -> Session:
+    """Turn 6 rad in 1.6 s (peak 7.0 rad/s, 1.6× full scale): clipped over 4.3 rad."""
+    return Session('spin', (Hold('flat', 4.0), Move('spin', 1.6, 6.0), Hold('over', 4.0)))
+
+
+def test_a_clipped_turn_past_half_a_revolution_keeps_the_direction_the_gyro_read():
+    sim = simulate(spin_session(), 100.0, MODEL)
+    result = smooth(sim.t, sim.gyro, sim.accel, CALIBRATED)
+    run = np.flatnonzero(np.abs(sim.gyro[:, 0]) >= 0.999 * CALIBRATED.gyro_full_scale)
+    turn = sim.truth[run[-1]] - sim.truth[run[0] - 1]   # the truth is not wrapped here
+    assert turn > math.pi
+    error = np.abs(wrap_angle(result.tilt[run] - sim.truth[run]))
+    assert np.max(error) < math.radians(30.0)
+    assert np.mean(error < 2.0 * result.std[run]) > 0.9
+
+
+def test_a_clipped_run_that_reaches_the_end_is_carried_by_the_rate_from_before_it():
+    sim = simulate(spin_session(), 100.0, MODEL)
+    run = np.flatnonzero(np.abs(sim.gyro[:, 0]) >= 0.999 * CALIBRATED.gyro_full_scale)
+    end = run[len(run) // 2] + 1   # the recording stops half way through the clipped run
+    t, gyro, accel, truth = sim.t[:end], sim.gyro[:end], sim.accel[:end], sim.truth[:end]
+    result = smooth(t, gyro, accel, CALIBRATED)
+    tail = run[run < end]
+    # no turn the wrong way round, nor the accelerometer's one reading at the end: off by
+    # no more than the error where the run starts plus the angle the clipped rates missed
+    missed = np.cumsum((np.abs(np.gradient(truth, t)) - CALIBRATED.gyro_full_scale)[tail]
+                       * 0.01)
+    start = abs(wrap_angle(result.tilt[tail[0] - 1] - truth[tail[0] - 1]))
+    error = np.abs(wrap_angle(result.tilt[tail] - truth[tail]))
+    assert np.all(error < start + missed + math.radians(1.0))
+    assert np.all(np.diff(result.std[tail]) > 0.0)   # what is not known grows to the end
 
 
 def test_the_lab_session_is_smoothed_better_than_the_causal_filter():
@@ -290,7 +336,10 @@ def test_empty_and_unusable_input_give_nan_without_an_error():
     nothing = smooth(np.arange(5.0), np.full((5, 3), np.nan), np.ones((5, 3)))
     assert np.all(np.isnan(nothing.tilt)) and np.all(np.isnan(nothing.std))
     one = smooth(np.zeros(1), np.zeros((1, 3)), np.array([[0.0, 0.0, 9.8]]))
-    assert one.tilt[0] == pytest.approx(0.0) and one.std[0] > 0.0
+    assert one.tilt[0] == pytest.approx(0.0) and np.isnan(one.std[0])   # no step: no noise
+    fixed = smooth(np.zeros(1), np.zeros((1, 3)), np.array([[0.0, 0.0, 9.8]]),
+                   KalmanParams(sample_time=0.04))
+    assert fixed.tilt[0] == pytest.approx(0.0) and fixed.std[0] > 0.0
 
 
 def shared_recordings() -> list:
@@ -304,7 +353,8 @@ def test_on_every_shared_recording_the_smoother_beats_its_forward_pass(path):
     params = KalmanParams(gyro_full_scale=0.0)   # foreign IMUs: no MinSeg clipping level
     rec = load_recording(path)
     result = smooth(rec.t, rec.gyro, rec.accel, params)
-    assert score(rec, result.tilt) < score(rec, result.forward), rec.name
+    causal = TiltKalman.batch(rec.t, rec.gyro, rec.accel, params)   # what tilt/kalman gives
+    assert score(rec, result.tilt) < score(rec, causal), rec.name
 
 
 def test_the_clipping_level_is_found_over_the_whole_recording_for_both_passes():

@@ -26,8 +26,9 @@ own filter:
    A clipped gyro rate (Task 7) or a gap restarts it: the rotation is not known there;
 3. **inside a run of clipped samples** neither direction knows the rotation: there the
    smoothed angle is the Brownian bridge between the smoothed angles at the run's two ends
-   (its mean is the linear interpolation in time), the exact smoother of a random-walk
-   angle whose rate is unknown.
+   of the rate the gyro did not read (a random walk): the read rate's turn plus the linear
+   interpolation of what it missed (:func:`_bridge`); a run at a stretch's end is carried
+   from its one end by the read rate.
 
 Its standard deviation (rad) comes from the two passes. Each pass's angle variance (rad²)
 follows the filter's per-axis model (the angle with a random-walk gyro bias, observed by
@@ -129,17 +130,21 @@ def recovery(elapsed: np.ndarray, params: KalmanParams) -> np.ndarray:
 
     The steady-state loop of the angle-and-bias model, ė = −k₁·e − β, β̇ = k₂·e, from
     (e₀, 0): e(t) = e^(−k₁t/2)·(cosh γt − (k₁/2)·sinh(γt)/γ), γ = √(k₁²/4 − k₂) (real or
-    imaginary; γ → 0 gives the critically damped 1 − k₁t/2).
+    imaginary; γ → 0 gives the critically damped 1 − k₁t/2). With γ real it is evaluated
+    as its two decaying modes, ½(1 ∓ k₁/(2γ))·e^((−k₁/2 ± γ)t), which stay finite at any t.
     """
     r, k1 = steady_state(params)
     k2 = math.sqrt(params.gyro_bias_walk ** 2 / r)
     gamma = np.sqrt(complex(k1 * k1 / 4.0 - k2))
     t = np.asarray(elapsed, dtype=float)
     if abs(gamma) * max(float(np.max(t, initial=0.0)), 1.0) < 1e-9:
-        shape = 1.0 - 0.5 * k1 * t
-    else:
-        shape = (np.cosh(gamma * t) - 0.5 * k1 * np.sinh(gamma * t) / gamma).real
-    return np.exp(-0.5 * k1 * t) * shape
+        return np.exp(-0.5 * k1 * t) * (1.0 - 0.5 * k1 * t)
+    if gamma.imag == 0.0:
+        g = gamma.real
+        return (0.5 * (1.0 - 0.5 * k1 / g) * np.exp((g - 0.5 * k1) * t)
+                + 0.5 * (1.0 + 0.5 * k1 / g) * np.exp((-g - 0.5 * k1) * t))
+    w = gamma.imag   # underdamped: cosh(iwt) = cos(wt), sinh(iwt)/(iw) = sin(wt)/w
+    return np.exp(-0.5 * k1 * t) * (np.cos(w * t) - 0.5 * k1 * np.sin(w * t) / w)
 
 
 def pass_variance(since_seed: np.ndarray, since_clip: np.ndarray, dt: np.ndarray,
@@ -280,13 +285,16 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
         _motion_variance(rate, half_width, p), dt, half_width, p)
     bias = _smoothed_bias(ahead, behind, both, *bias_variances)
     tilt_kept = zero_phase_tilt(rate - bias, a - offsets, dt, seed | clipped_f, p)
-    _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, p)
+    _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, (rate - bias)[:, 0], dt,
+            p)
     # the accelerometer's disturbance as the model sees it: white, of the residual's power
     residual = wrap_angle(accel_tilt - tilt_kept)
     power = _window_mean(residual ** 2, np.ones(len(kept)), half_width) * dt   # rad²·s
     combined += zero_phase_variance(power, p)
     tilt[kept] = tilt_kept
     std[kept] = np.sqrt(combined)
+    if len(kept) == 1 and p.sample_time <= 0.0:
+        std[kept] = np.nan   # one reading and no step: its noise, N_a²/dt, is not known
     return Smoothed(tilt, std, forward, backward)
 
 
@@ -604,7 +612,8 @@ def _stretches(t: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, 
     Return (seed, last, dt) of the kept stamps t (s).
 
     ``seed`` is True where the forward pass is seeded, ``last`` on the last sample of each
-    gapless stretch, ``dt`` each sample's step (s; the median step on a seed).
+    gapless stretch, ``dt`` each sample's step (s; the median step on a seed; 1 s for the
+    one sample of a recording without ``sample_time``, whose σ :func:`smooth` leaves NaN).
     """
     if p.sample_time > 0.0:
         dt = np.full(len(t), p.sample_time)
@@ -624,35 +633,61 @@ def _step_rates(rate: np.ndarray, last: np.ndarray) -> np.ndarray:
 
 
 def _bridge(tilt: np.ndarray, variance: np.ndarray, clipped: np.ndarray, stretch: np.ndarray,
-            clock: np.ndarray, p: KalmanParams) -> None:
+            clock: np.ndarray, rate: np.ndarray, dt: np.ndarray, p: KalmanParams) -> None:
     """
-    Replace the samples inside a clipped run by the Brownian bridge between its ends.
+    Replace the samples of a clipped run by the Brownian bridge between its ends.
 
     Inside a run of clipped rates (the steps into samples k and k + 1 both clipped) neither
-    pass knows the rotation; the angle is a random walk of rate variance F²·dt per step (F
-    the full scale, the filter's own model of a clipped step) tied to the smoothed angle
-    just before the run and just after it. Its conditional mean is the linear
-    interpolation in time, its variance (1 − λ)²·P₀ + λ²·P₁ + F²·dt·τ(T − τ)/T, λ = τ/T.
-    ``stretch`` numbers the gapless stretches (a bridge never spans a gap); the arrays
-    are modified in place.
+    pass knows the rotation: the true rate is the one read, ``rate`` (rad/s, x, less the
+    bias), plus an excess that is a random walk of variance F²·dt per step (F the full
+    scale, the filter's own model of a clipped step). Tied to the smoothed angles just
+    before the run (θ₀, P₀) and just after it (θ₁, P₁), its conditional mean is the angle
+    the read rate turns, G(τ), plus the linear interpolation of what it missed,
+    θ₀ + G(τ) + λ·Δ, λ = τ/T, Δ = wrap(θ₁ − θ₀ − G(T)) (so a clipped turn past 180° keeps
+    the direction the gyro read), its variance (1 − λ)²·P₀ + λ²·P₁ + F²·dt·τ(T − τ)/T.
+    A run at the start or the end of a stretch (``stretch`` numbers the gapless ones; a
+    bridge never spans a gap) has one end only, its own first or last sample being no more
+    than one accelerometer reading: there the angle is carried from that one end by the
+    read rate, the variance growing by F²·dt per step. The arrays are modified in place.
     """
-    inside = clipped & np.append(clipped[1:], False)
-    inside &= np.append(stretch[1:] == stretch[:-1], False)
+    same_next = np.append(stretch[1:] == stretch[:-1], False)
+    same_previous = np.insert(stretch[1:] == stretch[:-1], 0, False)
+    inside = clipped & ((np.append(clipped[1:], False) & same_next) | ~same_next
+                        | ~same_previous)
     if not inside.any():
         return
-    index = np.arange(len(tilt))
+    n = len(tilt)
+    index = np.arange(n)
     before = np.maximum.accumulate(np.where(inside, -1, index))
-    after = np.minimum.accumulate(np.where(inside, len(tilt), index)[::-1])[::-1]
-    k = np.flatnonzero(inside & (before >= 0) & (after < len(tilt)))
-    k = k[stretch[before[k]] == stretch[after[k]]]
+    after = np.minimum.accumulate(np.where(inside, n, index)[::-1])[::-1]
+    k = np.flatnonzero(inside)
     a, b = before[k], after[k]
-    span = clock[b] - clock[a]
-    lam = (clock[k] - clock[a]) / span
-    step = float(np.median(np.diff(clock))) if len(clock) > 1 else 0.0
+    has_a = (a >= 0) & (stretch[np.maximum(a, 0)] == stretch[k])
+    has_b = (b < n) & (stretch[np.minimum(b, n - 1)] == stretch[k])
+    a, b = np.maximum(a, 0), np.minimum(b, n - 1)
+    turned = np.cumsum(rate * dt)        # rad; the step into sample j turns rate(j)·dt(j)
+    step = float(np.median(dt))
     rate_variance = p.gyro_full_scale ** 2 * step       # rad²/s
-    tilt[k] = wrap_angle(tilt[a] + lam * wrap_angle(tilt[b] - tilt[a]))
-    variance[k] = ((1.0 - lam) ** 2 * variance[a] + lam ** 2 * variance[b]
-                   + rate_variance * (clock[k] - clock[a]) * (clock[b] - clock[k]) / span)
+    new_tilt, new_variance = tilt[k].copy(), variance[k].copy()
+    both = has_a & has_b
+    ka, kb, kk = a[both], b[both], k[both]
+    span = clock[kb] - clock[ka]
+    lam = (clock[kk] - clock[ka]) / span
+    missed = wrap_angle(tilt[kb] - tilt[ka] - (turned[kb] - turned[ka]))
+    new_tilt[both] = tilt[ka] + (turned[kk] - turned[ka]) + lam * missed
+    new_variance[both] = ((1.0 - lam) ** 2 * variance[ka] + lam ** 2 * variance[kb]
+                          + rate_variance * (clock[kk] - clock[ka]) * (clock[kb] - clock[kk])
+                          / span)
+    ahead = has_a & ~has_b
+    ka, kk = a[ahead], k[ahead]
+    new_tilt[ahead] = tilt[ka] + (turned[kk] - turned[ka])
+    new_variance[ahead] = variance[ka] + rate_variance * (clock[kk] - clock[ka])
+    behind = has_b & ~has_a
+    kb, kk = b[behind], k[behind]
+    new_tilt[behind] = tilt[kb] - (turned[kb] - turned[kk])
+    new_variance[behind] = variance[kb] + rate_variance * (clock[kb] - clock[kk])
+    tilt[k] = wrap_angle(new_tilt)
+    variance[k] = new_variance
 
 
 def _clipped(gyro: np.ndarray, p: KalmanParams) -> np.ndarray:
