@@ -136,9 +136,28 @@ def memory_gains(angle: float, bias: float, reference: float, weight: float, cou
 
 
 @njit
-def _turned(px: float, py: float, pz: float, s: float, k: float, kappa: float,
-            wx: float, wy: float, wz: float) -> tuple[float, float, float]:
-    """Return A·w for A = exp([p]×) (Rodrigues): κ·w + s·(p × w) + k·(p·w)·p, p in rad."""
+def rodrigues(px: float, py: float, pz: float) -> tuple[float, float, float]:
+    """
+    Return (s, k, κ) of the rotation A = exp([p]×) = κ·I + s·[p]× + k·p·pᵀ, p in rad.
+
+    s = sin θ/θ, k = (1 − cos θ)/θ², κ = 1 − k·θ² = cos θ, θ = |p|; below 0.01 rad their
+    series to θ⁶, exact in double there.
+    """
+    theta2 = px * px + py * py + pz * pz
+    if theta2 < 1e-4:
+        s = 1.0 - theta2 / 6.0 * (1.0 - theta2 / 20.0 * (1.0 - theta2 / 42.0))
+        k = 0.5 * (1.0 - theta2 / 12.0 * (1.0 - theta2 / 30.0 * (1.0 - theta2 / 56.0)))
+    else:
+        theta = math.sqrt(theta2)
+        s = math.sin(theta) / theta
+        k = (1.0 - math.cos(theta)) / theta2
+    return s, k, 1.0 - k * theta2
+
+
+@njit
+def turned(px: float, py: float, pz: float, s: float, k: float, kappa: float,
+           wx: float, wy: float, wz: float) -> tuple[float, float, float]:
+    """Return A·w for A = exp([p]×) (:func:`rodrigues`): κ·w + s·(p × w) + k·(p·w)·p."""
     dot = k * (px * wx + py * wy + pz * wz)
     return (kappa * wx + s * (py * wz - pz * wy) + dot * px,
             kappa * wy + s * (pz * wx - px * wz) + dot * py,
@@ -230,15 +249,7 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     # A_r = exp(−[(ω − b_r)·dt]×) (Rodrigues): A·w = κ·w + s·(φ × w) + k·(φ·w)·φ
     if ok:
         px, py, pz = -(gx - rbx) * dt, -(gy - rby) * dt, -(gz - rbz) * dt
-        theta2 = px * px + py * py + pz * pz
-        if theta2 < 1e-4:   # the series to θ⁶: exact in double below 0.01 rad
-            s = 1.0 - theta2 / 6.0 * (1.0 - theta2 / 20.0 * (1.0 - theta2 / 42.0))
-            k = 0.5 * (1.0 - theta2 / 12.0 * (1.0 - theta2 / 30.0 * (1.0 - theta2 / 56.0)))
-        else:
-            theta = math.sqrt(theta2)
-            s = math.sin(theta) / theta
-            k = (1.0 - math.cos(theta)) / theta2
-        kappa = 1.0 - k * theta2
+        s, k, kappa = rodrigues(px, py, pz)
     else:
         px = py = pz = s = k = kappa = 0.0   # a seed: A = 0, nothing is propagated
 
@@ -261,7 +272,7 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         fx, fy, fz = mx, my, mz
     else:
         k_f = max(x[K_LOWPASS], clip_gain) if ok else 1.0
-        tx, ty, tz = _turned(px, py, pz, s, k, kappa, x[F], x[F + 1], x[F + 2])
+        tx, ty, tz = turned(px, py, pz, s, k, kappa, x[F], x[F + 1], x[F + 2])
         fx = (1.0 - k_f) * tx + k_f * mx
         fy = (1.0 - k_f) * ty + k_f * my
         fz = (1.0 - k_f) * tz + k_f * mz
@@ -269,7 +280,7 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
 
     # the bias-free reference ū = (1 − k_ref)·A_r·ū + k_ref·f
     k_ref = reference_gain if ok else 1.0
-    tx, ty, tz = _turned(px, py, pz, s, k, kappa, x[V], x[V + 1], x[V + 2])
+    tx, ty, tz = turned(px, py, pz, s, k, kappa, x[V], x[V + 1], x[V + 2])
     vx = (1.0 - k_ref) * tx + k_ref * fx
     vy = (1.0 - k_ref) * ty + k_ref * fy
     vz = (1.0 - k_ref) * tz + k_ref * fz
@@ -288,7 +299,7 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     if scale > 0.0:
         g2 *= bias_var / (bias_var + scale)
     bx, by, bz = x[B], x[B + 1], x[B + 2]
-    tx, ty, tz = _turned(px, py, pz, s, k, kappa, x[U], x[U + 1], x[U + 2])
+    tx, ty, tz = turned(px, py, pz, s, k, kappa, x[U], x[U + 1], x[U + 2])
     dx, dy, dz = (bx - rbx) * dt, (by - rby) * dt, (bz - rbz) * dt
     ux_ = tx + (dy * rz - dz * ry)
     uy_ = ty + (dz * rx - dx * rz)

@@ -492,9 +492,13 @@ def _path(rate, signal, dt, restart, k1, k2, lowpass_time, backward, seed_y, see
         turn = -direction * step
         px, py, pz = (turn * rate[step_index, 0], turn * rate[step_index, 1],
                       turn * rate[step_index, 2])
-        f[0], f[1], f[2] = _rotated(px, py, pz, f[0], f[1], f[2])
-        y[0], y[1], y[2] = _rotated(px, py, pz, y[0], y[1], y[2])
-        z[0], z[1], z[2] = _rotated(px, py, pz, z[0], z[1], z[2])
+        sine, cosine_share, cosine = kernel.rodrigues(px, py, pz)
+        f[0], f[1], f[2] = kernel.turned(px, py, pz, sine, cosine_share, cosine,
+                                         f[0], f[1], f[2])
+        y[0], y[1], y[2] = kernel.turned(px, py, pz, sine, cosine_share, cosine,
+                                         y[0], y[1], y[2])
+        z[0], z[1], z[2] = kernel.turned(px, py, pz, sine, cosine_share, cosine,
+                                         z[0], z[1], z[2])
         k_f = -math.expm1(-step / lowpass_time) if lowpass_time > 0.0 else 1.0
         g1 = -math.expm1(-k1 * step)
         g2 = k2 * step
@@ -510,25 +514,6 @@ def _path(rate, signal, dt, restart, k1, k2, lowpass_time, backward, seed_y, see
             y[j] = predicted + g1 * error
             z[j] += g2 * error
             out_y[i, j], out_z[i, j] = y[j], direction * z[j]
-
-
-@njit
-def _rotated(px: float, py: float, pz: float, wx: float, wy: float,
-             wz: float) -> tuple[float, float, float]:
-    """Return exp([p]×)·w (Rodrigues), p in rad."""
-    theta2 = px * px + py * py + pz * pz
-    if theta2 < 1e-4:   # the series to θ⁶: exact in double below 0.01 rad
-        s = 1.0 - theta2 / 6.0 * (1.0 - theta2 / 20.0 * (1.0 - theta2 / 42.0))
-        k = 0.5 * (1.0 - theta2 / 12.0 * (1.0 - theta2 / 30.0 * (1.0 - theta2 / 56.0)))
-    else:
-        theta = math.sqrt(theta2)
-        s = math.sin(theta) / theta
-        k = (1.0 - math.cos(theta)) / theta2
-    dot = k * (px * wx + py * wy + pz * wz)
-    kappa = 1.0 - k * theta2
-    return (kappa * wx + s * (py * wz - pz * wy) + dot * px,
-            kappa * wy + s * (pz * wx - px * wz) + dot * py,
-            kappa * wz + s * (px * wy - py * wx) + dot * pz)
 
 
 def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams:
