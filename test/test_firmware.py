@@ -18,6 +18,7 @@ import select
 import shutil
 import struct
 import subprocess
+import termios
 import time
 import tty
 
@@ -325,7 +326,7 @@ def _run_simavr(emulator: pathlib.Path, elf: pathlib.Path, mcu: str, duration_s:
         parser, samples = StreamParser('auto'), []
         fd = os.open(pty, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
         try:
-            tty.setraw(fd)
+            tty.setraw(fd, termios.TCSANOW)   # TCSAFLUSH would drop what is already queued
             deadline = time.monotonic() + SIMAVR_TIMEOUT_S
             while process.poll() is None and time.monotonic() < deadline:
                 if select.select([fd], [], [], 0.05)[0]:

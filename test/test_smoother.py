@@ -274,10 +274,11 @@ def test_inside_a_clipped_run_the_angle_is_the_bridge_between_its_ends():
     steps = np.diff(result.tilt[before:after + 1]) - sim.gyro[before + 1:after + 1, 0] * 0.01
     assert np.ptp(steps) < 1e-6 and abs(steps.mean()) > 1e-3
     assert np.all(result.std[inside] > max(result.std[before], result.std[after]))
-    # both passes follow the accelerometer there (tens of degrees off); the bridge a few
+    # the passes miss 40-55° of the turn there (the rate is 2.15x full scale); the bridge
+    # misses what its ends still carry of it
     worst = [np.max(np.abs(wrap_angle(x[inside] - sim.truth[inside])))
              for x in (result.tilt, result.forward, result.backward)]
-    assert worst[0] < math.radians(8.0) and min(worst[1:]) > 5.0 * worst[0]
+    assert worst[0] < math.radians(15.0) and min(worst[1:]) > 3.0 * worst[0]
 
 
 def spin_session() -> Session:
@@ -346,6 +347,26 @@ def shared_recordings() -> list:
     """Return one pytest param per shared recording."""
     paths = find_recordings(DATA) if DATA.is_dir() else []
     return [pytest.param(path, id=path.stem) for path in paths]
+
+
+CLIPPED_TRIALS = ('08_undisturbed_fast_rotation_with_breaks_A',
+                  '16_undisturbed_fast_translation_B', '21_undisturbed_fast_combined',
+                  '24_disturbed_tapping_A', '28_disturbed_stationary_magnet_A')
+
+
+@pytest.mark.parametrize('stem', CLIPPED_TRIALS)
+def test_a_gyro_clipped_in_bursts_under_a_disturbed_accelerometer_smooths_better_than_causal(
+        stem):
+    path = DATA / 'broad' / f'{stem}.csv'
+    if not path.is_file():
+        pytest.skip(f'{path} not found (the shared data sit beside the checkout)')
+    rec = load_recording(path)
+    gyro = np.clip(rec.gyro, -7.4, 7.4)   # the held-out stick IMU's level
+    assert np.any(np.abs(rec.gyro) > 7.4)
+    params = KalmanParams(gyro_full_scale=0.0)   # found from the data, as on a foreign IMU
+    result = smooth(rec.t, gyro, rec.accel, params)
+    causal = TiltKalman.batch(rec.t, gyro, rec.accel, params)
+    assert score(rec, result.tilt) < score(rec, causal)
 
 
 @pytest.mark.parametrize('path', shared_recordings())

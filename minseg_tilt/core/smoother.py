@@ -23,7 +23,8 @@ own filter:
    causal filter's rejection of the accelerometer's disturbance twice over, without its
    lag. (Averaging a forward and a backward estimate instead, the two-filter form this
    module used before, gives Re H: zero phase too, but only the roll-off of one pass.)
-   A clipped gyro rate (Task 7) or a gap restarts it: the rotation is not known there;
+   A gap restarts it. A clipped gyro rate (Task 7) is integrated as read, and the angle it
+   may have missed raises the path's gains as the causal filter's clip uncertainty does;
 3. **inside a run of clipped samples** neither direction knows the rotation: there the
    smoothed angle is the Brownian bridge between the smoothed angles at the run's two ends
    of the rate the gyro did not read (a random walk): the read rate's turn plus the linear
@@ -284,7 +285,14 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
         (ahead.bias_var, behind.bias_var[reverse]), accel_tilt,
         _motion_variance(rate, half_width, p), dt, half_width, p)
     bias = _smoothed_bias(ahead, behind, both, *bias_variances)
-    tilt_kept = zero_phase_tilt(rate - bias, a - offsets, dt, seed | clipped_f, p)
+    # a clipped rate is integrated as read; what it missed, (F·dt)² a step, the
+    # accelerometer works off (the disturbance power (|a| − g)² about each sample over T_w)
+    excess = (np.linalg.norm(a - offsets, axis=1) - p.gravity) ** 2
+    power = _window_mean(excess, np.ones(len(kept)),
+                         max(1, int(round(0.5 * p.disturbance_window / float(np.median(dt))))))
+    accel_var = (p.accel_noise_density ** 2 / dt + power) / p.gravity ** 2
+    missed = np.where(clipped_f, (p.gyro_full_scale * dt) ** 2, 0.0)
+    tilt_kept = zero_phase_tilt(rate - bias, a - offsets, dt, seed, p, missed, accel_var)
     _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, (rate - bias)[:, 0], dt,
             p)
     # the accelerometer's disturbance as the model sees it: white, of the residual's power
@@ -414,14 +422,22 @@ def _motion_variance(rate: np.ndarray, half_width: int, p: KalmanParams) -> np.n
 
 
 def zero_phase_tilt(rate: np.ndarray, accel: np.ndarray, dt: np.ndarray, restart: np.ndarray,
-                    params: KalmanParams) -> np.ndarray:
+                    params: KalmanParams, missed: np.ndarray | None = None,
+                    accel_var: np.ndarray | None = None) -> np.ndarray:
     """
     Return the tilt (rad) of the filter's accelerometer path run forward and backward.
 
     ``rate`` (N, 3) rad/s is the gyro less its bias, ``accel`` (N, 3) m/s² the specific
     force less its offsets, ``dt`` (N,) s the step into each sample, ``restart`` True where
-    that step is not integrated (a seed, a gap, a clipped rate: the rotation is not known
-    there). In the frame the gyro propagates (every state vector turned by the step's
+    that step is not integrated (a seed, a gap: nothing is known across it). A clipped rate
+    (Task 7) is integrated as read, as the causal filter does: ``missed`` (N,) rad² is the
+    variance of the angle the step into each sample may have missed ((F·dt)² where the gyro
+    clipped, else 0), ``accel_var`` (N,) rad² the variance of the accelerometer's direction
+    at each sample, noise and disturbance; while missed angle is left (P_c, a Kalman update
+    per sample) the pre-filter and the loop take at least the gain P_c/(P_c + accel_var),
+    the causal filter's clip uncertainty, in each direction.
+
+    In the frame the gyro propagates (every state vector turned by the step's
     rotation exp(−[ω·dt]×), as the filter turns its own), the specific force goes through
     the causal filter's accelerometer path H(s) = (k₁s + k₂)/((T_f·s + 1)(s² + k₁s + k₂))
     (the pre-filter T_f, then the angle-and-bias loop of gains k₁, k₂), and the result
@@ -444,20 +460,23 @@ def zero_phase_tilt(rate: np.ndarray, accel: np.ndarray, dt: np.ndarray, restart
     accel = np.ascontiguousarray(accel, dtype=float)
     dt = np.ascontiguousarray(dt, dtype=float)
     restart = np.ascontiguousarray(restart, dtype=bool)
+    missed = np.ascontiguousarray(np.zeros(len(dt)) if missed is None else missed, dtype=float)
+    accel_var = np.ascontiguousarray(np.ones(len(dt)) if accel_var is None else accel_var,
+                                     dtype=float)
     first_y, first_z = np.empty_like(accel), np.empty_like(accel)
-    _path(rate, accel, dt, restart, k1, k2, params.accel_lowpass_time, True,
-          accel, accel, False, first_y, first_z)
+    _path(rate, accel, dt, restart, missed, accel_var, k1, k2, params.accel_lowpass_time,
+          True, accel, accel, False, first_y, first_z)
     ahead_y, ahead_z = np.empty_like(accel), np.empty_like(accel)
-    _path(rate, accel, dt, restart, k1, k2, params.accel_lowpass_time, False,
-          first_y, first_z, True, ahead_y, ahead_z)
-    _path(rate, ahead_y, dt, restart, k1, k2, params.accel_lowpass_time, True,
-          ahead_y, ahead_z, True, first_y, first_z)
+    _path(rate, accel, dt, restart, missed, accel_var, k1, k2, params.accel_lowpass_time,
+          False, first_y, first_z, True, ahead_y, ahead_z)
+    _path(rate, ahead_y, dt, restart, missed, accel_var, k1, k2, params.accel_lowpass_time,
+          True, ahead_y, ahead_z, True, first_y, first_z)
     return np.arctan2(first_y[:, 1], first_y[:, 2])
 
 
 @njit
-def _path(rate, signal, dt, restart, k1, k2, lowpass_time, backward, seed_y, seed_z, seeded,
-          out_y, out_z) -> None:
+def _path(rate, signal, dt, restart, missed, accel_var, k1, k2, lowpass_time, backward, seed_y,
+          seed_z, seeded, out_y, out_z) -> None:
     """
     Run H(s) of :func:`zero_phase_tilt` over 3-vectors in the gyro-propagated frame.
 
@@ -470,13 +489,16 @@ def _path(rate, signal, dt, restart, k1, k2, lowpass_time, backward, seed_y, see
     before it and on the last one): ``seeded``, from f = y = seed_y and z = seed_z with the
     steady gains; else from f = y = the signal and z = 0 with the growing-memory gains of
     n samples, max(g₁, 2(2n − 1)/(n(n + 1))) and max(g₂, 6/(n(n + 1)dt)), until they fall
-    below the steady ones. z is read and written in forward time in both directions.
+    below the steady ones. The missed angle of clipped steps, P_c += missed, raises k_f and
+    g₁ to at least P_c/(P_c + accel_var) and is then reduced by that Kalman update. z is
+    read and written in forward time in both directions.
     """
     n = len(dt)
     f = np.zeros(3)
     y = np.zeros(3)
     z = np.zeros(3)
     count = 0.0
+    clip_var = 0.0   # P_c, rad²
     direction = -1.0 if backward else 1.0
     for m in range(n):
         i = n - 1 - m if backward else m
@@ -487,6 +509,7 @@ def _path(rate, signal, dt, restart, k1, k2, lowpass_time, backward, seed_y, see
                 z[j] = direction * seed_z[i, j] if seeded else 0.0
                 out_y[i, j], out_z[i, j] = y[j], direction * z[j]
             count = math.inf if seeded else 1.0
+            clip_var = 0.0
             continue
         step = dt[step_index]
         turn = -direction * step
@@ -502,6 +525,12 @@ def _path(rate, signal, dt, restart, k1, k2, lowpass_time, backward, seed_y, see
         k_f = -math.expm1(-step / lowpass_time) if lowpass_time > 0.0 else 1.0
         g1 = -math.expm1(-k1 * step)
         g2 = k2 * step
+        clip_var += missed[step_index]
+        if clip_var > 0.0:
+            gain = clip_var / (clip_var + accel_var[i])
+            clip_var = 0.0 if clip_var * (1.0 - gain) < 1e-12 else clip_var * (1.0 - gain)
+            k_f = max(k_f, gain)
+            g1 = max(g1, gain)
         if count < math.inf:
             count += 1.0
             memory = count * (count + 1.0)
