@@ -15,6 +15,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import pathlib
 import sys
 from typing import Callable, TextIO
@@ -551,9 +552,9 @@ def run(options: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     gyro_scale = gyro_counts_per_rad_s(options.gyro_full_scale)
     accel_scale = accel_counts_per_m_s2(options.accel_full_scale)
     rows = measurement_rows(result, gyro_scale, accel_scale)
-    resolved = source.resolve()   # `analyze .` is named after the folder it names
+    named = pathlib.Path(os.path.abspath(source))   # `analyze .`: the folder's name, no link
     folder = pathlib.Path(
-        options.out or f'analysis_{resolved.stem if resolved.is_file() else resolved.name}')
+        options.out or f'analysis_{named.stem if named.is_file() else named.name}')
     folder.mkdir(parents=True, exist_ok=True)
     write_aligned_csv(result, folder / 'aligned.csv')
     outputs = {'csv': str(folder / 'aligned.csv')}

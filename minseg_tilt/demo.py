@@ -18,8 +18,10 @@ import threading
 import time
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
+from minseg_tilt import driver, sim
 from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.simulation import lab_session, simulate
+from minseg_tilt.parameters import Spec
 from minseg_tilt.scope_address import DEFAULT_HOST as SCOPE_HOST, DEFAULT_PORT, port_problem
 import numpy as np
 import rclpy
@@ -34,7 +36,11 @@ CHECKOUT_CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'mins
 END_AFTER_SILENCE = 1.5  # s without truth after the scripted session ends the demo
 ARRIVAL_TOLERANCE = 0.002  # s an estimate may be taken before its truth (callback order)
 OFFSET_AFTER = 10  # truth messages received before the live line measures the pairing
-SIM_RATES = (1.0, 1000.0)  # Hz, the sim's rate range (its parameter descriptor)
+
+
+def rate_limits(specs: tuple[Spec, ...]) -> tuple[float, float]:
+    """Return the (low, high) Hz a node's ``rate`` or ``nominal_rate`` descriptor allows."""
+    return next(spec.limits for spec in specs if spec.name in ('rate', 'nominal_rate'))
 
 
 def shipped_config() -> pathlib.Path:
@@ -333,7 +339,8 @@ def main(args: list[str] | None = None) -> None:
     options = parser.parse_args(args)
     if not 1 <= options.scope_port <= 65535:
         parser.error(f'--scope-port must be in 1 ... 65535, got {options.scope_port}')
-    low, high = SIM_RATES
+    # the sim's rate range, or with a board on --port the driver's nominal_rate range
+    low, high = rate_limits(sim.SPECS if options.port is None else driver.SPECS)
     if not low <= options.rate <= high:
         parser.error(f'--rate must be in {low:g} ... {high:g} Hz, got {options.rate:g}')
     if options.duration is not None and not 0.0 < options.duration < math.inf:
@@ -361,7 +368,8 @@ def main(args: list[str] | None = None) -> None:
                 processes.append(viewer)
             start_processes(options, os.path.join(workdir, 'minseg'), logs, scope, executor,
                             processes, stop)
-            if not stop.is_set():
+            ended = exited(processes)
+            if ended is None and not stop.is_set():
                 ended = run_session(options, scope, executor, processes, stop)
         except ExternalShutdownException:
             pass

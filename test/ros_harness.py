@@ -23,15 +23,18 @@ class RosHarness:
         self._nodes: list[Node] = []
         self.probe = self.add(Node('test_probe', context=self.context))
         self._closing = threading.Event()
-        self._doomed: queue.SimpleQueue = queue.SimpleQueue()  # (node, done) to destroy
+        self._doomed: queue.SimpleQueue = queue.SimpleQueue()  # (node, done, failure)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
         while self.context.ok() and not self._closing.is_set():
             while not self._doomed.empty():   # between two spins: the executor waits on none
-                node, done = self._doomed.get()
-                self._destroy(node)
+                node, done, failure = self._doomed.get()
+                try:
+                    self._destroy(node)
+                except Exception as error:  # noqa: BLE001 - handed to the caller of destroy
+                    failure.append(error)
                 done.set()
             try:
                 self.executor.spin_once(timeout_sec=0.05)
@@ -41,9 +44,11 @@ class RosHarness:
 
     def destroy(self, node: Node) -> None:
         """Take ``node`` out of the graph now (a node that goes away), between two spins."""
-        done = threading.Event()
-        self._doomed.put((node, done))
-        assert done.wait(10.0), f'{node.get_name()} was not destroyed'
+        done, failure = threading.Event(), []
+        self._doomed.put((node, done, failure))
+        assert done.wait(10.0), f'the spin thread did not take {node.get_name()} away'
+        if failure:
+            raise failure[0]
 
     def _destroy(self, node: Node) -> None:
         self.executor.remove_node(node)
@@ -99,6 +104,7 @@ class RosHarness:
         """Stop spinning, then destroy every node and shut the context down."""
         self._closing.set()   # an executor must not lose a node while it waits on it
         self._thread.join(timeout=5.0)
+        assert not self._thread.is_alive(), 'the spin thread is stuck in a callback'
         for node in reversed(list(self._nodes)):
             self._destroy(node)
         self.context.try_shutdown()

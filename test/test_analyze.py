@@ -391,3 +391,13 @@ def test_analyze_dot_in_a_bag_folder_names_the_output_after_that_folder(tmp_path
     assert run(parse_arguments(['.', '--no-plots']), out=out) == 0
     assert (tmp_path / 'session_7' / 'analysis_session_7' / 'aligned.csv').is_file()
     assert 'wrote analysis_session_7/aligned.csv' in out.getvalue()
+
+
+def test_the_default_output_is_named_as_the_bag_was_typed_not_after_a_links_target(
+        tmp_path, monkeypatch):
+    write_session(tmp_path / 'rosbag2_2026_12_15', 'mcap', 300)
+    (tmp_path / 'latest').symlink_to('rosbag2_2026_12_15')
+    monkeypatch.chdir(tmp_path)
+    out = io.StringIO()
+    assert run(parse_arguments(['latest', '--no-plots']), out=out) == 0
+    assert (tmp_path / 'analysis_latest' / 'aligned.csv').is_file()

@@ -147,6 +147,16 @@ def test_an_option_out_of_range_is_refused_before_anything_starts(tmp_path, opti
     assert not (tmp_path / 'logs').exists()
 
 
+def test_with_a_board_port_the_rate_is_the_drivers_not_the_sims(tmp_path):
+    run = subprocess.run(
+        [sys.executable, '-m', 'minseg_tilt.demo', '--out', str(tmp_path), '--no-scope',
+         '--port', str(tmp_path / 'no_board'), '--rate', '2000', '--duration', '0.5'],
+        capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert 'real board on' in run.stdout and 'Traceback' not in run.stderr
+    assert '--rate must be' not in run.stderr
+
+
 def test_demo_on_a_board_port_shows_the_estimates_without_truth(tmp_path):
     with PtyBoard(link=str(tmp_path / 'board')) as board:
         stop = threading.Event()
