@@ -226,7 +226,9 @@ def test_record_starts_and_stops_a_bag_shown_with_its_path(page, session):
     bag = pathlib.Path(session.work) / 'page_bag'
     assert wait_for(lambda: str(bag) in text(page, status) and 'MiB' in text(page, status),
                     30.0), text(page, status)
-    time.sleep(2.0)
+    # the recorder subscribes to a topic once it discovers its publisher: stop once the
+    # progress line counts the raw IMU, however long discovery takes on a loaded machine
+    assert wait_for(lambda: 'imu/data_raw' in text(page, status), 30.0), text(page, status)
     page.find_element(By.CSS_SELECTOR, '.scope-record .scope-record-button').click()
     assert wait_for(lambda: 'closed' in text(page, status), 30.0), text(page, status)
     assert (bag / 'metadata.yaml').is_file()
