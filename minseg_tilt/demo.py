@@ -346,14 +346,14 @@ def main(args: list[str] | None = None) -> None:
     if options.duration is not None and not 0.0 < options.duration < math.inf:
         parser.error(f'--duration must be a positive number of seconds, got {options.duration}')
 
-    # The sim plays the lab session once (loop false): the true angle of every sample.
-    truth_angles = None if options.port else simulate(lab_session(), options.rate).truth
-    logs = options.out / 'logs'
     # Ctrl-C (and SIGTERM) only set a flag the loops check: raised as KeyboardInterrupt in the
     # middle of starting a process, it would leave that process running unseen
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
+    # The sim plays the lab session once (loop false): the true angle of every sample.
+    truth_angles = None if options.port else simulate(lab_session(), options.rate).truth
+    logs = options.out / 'logs'
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     start = time.monotonic()
     scope = Scope(start)

@@ -67,6 +67,18 @@ def test_installed_executable_runs_and_refuses_a_bad_params_file(install, tmp_pa
     assert imported.stdout.startswith(str(site)), imported.stdout   # the installed copy
 
 
+def test_the_installed_demo_loads_the_installed_config(install, tmp_path):
+    site = next((install / 'lib').glob('python3*/site-packages'))
+    env = {**os.environ, 'PYTHONPATH': str(site), 'AMENT_PREFIX_PATH': str(install)}
+    found = subprocess.run(
+        [sys.executable, '-c', 'from minseg_tilt.demo import shipped_config; '
+         'print(shipped_config())'], capture_output=True, text=True, timeout=60, env=env,
+        cwd=tmp_path)
+    assert found.returncode == 0, found.stderr
+    assert found.stdout.strip() == str(install / 'share' / 'minseg_tilt' / 'config'
+                                       / 'minseg_tilt.yaml')
+
+
 def test_launch_file_names_installed_executables_and_the_installed_config():
     source = (ROOT / 'launch' / 'minseg_tilt.launch.py').read_text()
     tree = ast.parse(source)
