@@ -12,7 +12,10 @@ rules out of sample, over every recording under --data:
 
 A rule marked still-bound only considers candidates that keep the simulated still session
 (bench/accuracy.py) within 10 % of the optimal bound, the issue's third target; that check
-uses no recording.
+uses no recording. A rule marked smoother-bound only considers, in each fold, candidates
+whose offline smoother (minseg_tilt.core.smoother, built on the filter with the same
+parameters) is not worse than the filter itself on any training recording: the smoother's
+promise, which a causal filter better than its smoother would break.
 
 Each recording thus gets one held-out score per rule and scheme; the table shows their
 median, on how many recordings the rule is the best against the peers, the worst
@@ -41,6 +44,7 @@ import accuracy  # noqa: E402
 from datasets import DataError, load_all, writable_folder  # noqa: E402
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman, warm_up  # noqa: E402
 from minseg_tilt.core.recordings import Recording, score  # noqa: E402
+from minseg_tilt.core.smoother import smooth  # noqa: E402
 import numpy as np  # noqa: E402
 from peers import PEERS  # noqa: E402
 
@@ -49,16 +53,21 @@ BASE = KalmanParams(gyro_full_scale=0.0)
 WALKS = (1e-6, 3e-6, 1e-5, 2e-5, 3e-5, 1e-4)
 JOINT = {'accel_lowpass_time': (0.6, 1.2, 2.0), 'gyro_bias_walk': WALKS,
          'bias_follow_time': (0.0, 20.0, 60.0)}
-# rule name -> (candidate grid, whether a candidate must keep the simulated still session
-# within STILL_LIMIT of the optimal bound: the issue's third target, checked before any
-# recording is looked at)
+SCALE = {'scale_correlation_time': (0.0, 3.0, 10.0, 30.0, 100.0)}
+STILL, SMOOTHER = 'still-bound', 'smoother-bound'
+# rule name -> (candidate grid, constraints): STILL, a candidate must keep the simulated
+# still session within STILL_LIMIT of the optimal bound (the issue's third target, checked
+# before any recording is looked at); SMOOTHER, its smoother must not be worse than it on
+# any training recording
 RULES = {
-    'shipped': ({}, False),
-    'lowpass': ({'accel_lowpass_time': (0.3, 0.6, 1.2, 2.0, 3.0, 4.5)}, False),
+    'shipped': ({}, ()),
+    'lowpass': ({'accel_lowpass_time': (0.3, 0.6, 1.2, 2.0, 3.0, 4.5)}, ()),
     'lowpass+walk': ({'accel_lowpass_time': (0.6, 1.2, 2.0, 3.0), 'gyro_bias_walk': WALKS},
-                     False),
-    'joint': (JOINT, False),
-    'joint, still-bound': (JOINT, True),
+                     ()),
+    'joint': (JOINT, ()),
+    'joint, still-bound': (JOINT, (STILL,)),
+    'scale': (SCALE, ()),
+    'scale, still-bound, smoother-bound': (SCALE, (STILL, SMOOTHER)),
 }
 STILL_LIMIT = 1.10
 SIM_RATE = 100.0   # Hz, as bench/accuracy.py's default
@@ -93,6 +102,17 @@ def score_matrix(recordings: list[Recording], options: list[dict]) -> np.ndarray
     return out
 
 
+def smoother_kept(recordings: list[Recording], options: list[dict]) -> np.ndarray:
+    """Return, for each option (rows) and recording, whether its smoother beats the filter."""
+    out = np.empty((len(options), len(recordings)), bool)
+    for i, option in enumerate(options):
+        params = dataclasses.replace(BASE, **option)
+        for j, rec in enumerate(recordings):
+            smoothed = smooth(rec.t, rec.gyro, rec.accel, params)
+            out[i, j] = score(rec, smoothed.tilt) <= score(rec, smoothed.forward)
+    return out
+
+
 def still_ratios(options: list[dict]) -> np.ndarray:
     """Return the still simulated session's RMS over the optimal bound for each option."""
     config = accuracy.shipped_config()['kalman_estimator']
@@ -109,13 +129,16 @@ def held_out(matrix: np.ndarray, folds: list[np.ndarray],
     """
     Return each recording's held-out score and the option picked for each fold.
 
-    ``folds`` are boolean masks of the recordings left out; the rule picks, among the
-    allowed options, the one with the lowest median over the others.
+    ``folds`` are boolean masks of the recordings left out; ``allowed`` (options ×
+    recordings) says where an option meets the rule's constraints. The rule picks, among
+    the options allowed on every training recording, the one with the lowest median over
+    them.
     """
     scores = np.full(matrix.shape[1], np.nan)
     picks = []
     for out in folds:
-        medians = np.where(allowed, np.median(matrix[:, ~out], axis=1), np.inf)
+        medians = np.where(allowed[:, ~out].all(axis=1), np.median(matrix[:, ~out], axis=1),
+                           np.inf)
         pick = int(np.argmin(medians))
         scores[out] = matrix[pick, out]
         picks.append(pick)
@@ -173,17 +196,22 @@ def _run(args, recordings: list[Recording], names: list[str], kinds: list[str]) 
                                for held in sorted(set(kinds))],
     }
     results, rows = {}, []
-    for rule, (grid, bounded) in RULES.items():
+    for rule, (grid, constraints) in RULES.items():
         options = candidates(grid)
         print(f'  rule {rule}: {len(options)} candidates', file=sys.stderr, flush=True)
         matrix = score_matrix(recordings, options)
         ratios = still_ratios(options)
-        allowed = ratios <= STILL_LIMIT if bounded else np.ones(len(options), bool)
-        if not allowed.any():
-            print(f'crossval: rule {rule}: no candidate keeps the still session within '
-                  f'{STILL_LIMIT:g}x the bound', file=sys.stderr)
+        allowed = np.ones(matrix.shape, bool)
+        if STILL in constraints:
+            allowed &= (ratios <= STILL_LIMIT)[:, None]
+        if SMOOTHER in constraints:
+            allowed &= smoother_kept(recordings, options)
+        if not allowed.all(axis=1).any():
+            print(f'crossval: rule {rule}: no candidate meets {", ".join(constraints)} on '
+                  'every recording', file=sys.stderr)
             return 1
-        all_index = int(np.argmin(np.where(allowed, np.median(matrix, axis=1), np.inf)))
+        all_index = int(np.argmin(np.where(allowed.all(axis=1), np.median(matrix, axis=1),
+                                           np.inf)))
         results[rule] = {'picked_on_all': options[all_index],
                          'still_ratio_of_pick': float(ratios[all_index])}
         for scheme, folds in schemes.items():
@@ -205,7 +233,7 @@ def _run(args, recordings: list[Recording], names: list[str], kinds: list[str]) 
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / 'crossval.md').write_text(table)
     (args.out / 'crossval.json').write_text(json.dumps({
-        'rules': {r: {'grid': g, 'still_bounded': b} for r, (g, b) in RULES.items()},
+        'rules': {r: {'grid': g, 'constraints': list(b)} for r, (g, b) in RULES.items()},
         'kinds': dict(zip(names, kinds)), 'results': results,
         'peers_rms_deg': {k: dict(zip(names, v.tolist())) for k, v in peer_scores.items()}},
         indent=2))

@@ -115,12 +115,23 @@ def test_a_rule_is_scored_only_on_what_it_did_not_pick_on():
     matrix = np.array([[0.1, 0.2, 0.3, 0.9],
                        [0.5, 0.6, 0.7, 0.1]])
     folds = [np.arange(4) == j for j in range(4)]
-    scores, picks = crossval.held_out(matrix, folds, np.ones(2, bool))
+    scores, picks = crossval.held_out(matrix, folds, np.ones((2, 4), bool))
     assert picks == [0, 0, 0, 0]       # picked on the other three, option 0 always wins
     np.testing.assert_array_equal(scores, [0.1, 0.2, 0.3, 0.9])   # r3 pays for it
-    scores, picks = crossval.held_out(matrix, folds, np.array([False, True]))
+    scores, picks = crossval.held_out(matrix, folds, np.array([[False] * 4, [True] * 4]))
     assert picks == [1, 1, 1, 1]       # a candidate that breaks a constraint is never picked
     np.testing.assert_array_equal(scores, matrix[1])
+
+
+def test_a_constraint_broken_on_one_recording_only_binds_the_folds_that_train_on_it():
+    matrix = np.array([[0.1, 0.2, 0.3, 0.9],
+                       [0.5, 0.6, 0.7, 0.1]])
+    allowed = np.ones((2, 4), bool)
+    allowed[0, 1] = False              # option 0 breaks the constraint on r1 alone
+    folds = [np.arange(4) == j for j in range(4)]
+    scores, picks = crossval.held_out(matrix, folds, allowed)
+    assert picks == [1, 0, 1, 1]       # only the fold that leaves r1 out may take option 0
+    np.testing.assert_array_equal(scores, [0.5, 0.2, 0.7, 0.1])
 
 
 @pytest.mark.parametrize('value, best, worse', [

@@ -99,13 +99,49 @@ def test_without_a_rest_the_bias_is_learned_from_motion_and_the_prefilter_follow
     late = t > 250.0
     lag = KalmanParams().accel_lowpass_time * 0.02   # the pre-filter's lag T_f·b_x, rad
     errors = {}
-    for follow in (0.0, KalmanParams().bias_follow_time):
-        estimate, bias = TiltKalman.batch_states(t, gyro, accel,
-                                                 KalmanParams(bias_follow_time=follow))
+    # the lag model T_f·b_x holds for the pre-filter alone (a learned scale absorbs part of it)
+    for follow, params in ((0.0, KalmanParams(bias_follow_time=0.0, scale_correlation_time=0.0)),
+                           (KalmanParams().bias_follow_time, KalmanParams())):
+        estimate, bias = TiltKalman.batch_states(t, gyro, accel, params)
         assert abs(bias[-1, 0] - 0.02) < math.radians(0.1)
         errors[follow] = np.max(np.abs(np.angle(np.exp(1j * (estimate[late] - angle[late])))))
     assert 0.8 * lag < errors[0.0] < 1.1 * lag     # a pre-filter turning with b_r = 0
     assert errors[KalmanParams().bias_follow_time] < 0.2 * lag
+
+
+def test_a_gyro_scale_error_is_learned_from_the_accelerometer_while_the_sensor_tilts():
+    t, gyro, accel, angle = swinging_with_scale_error(rest_s=5.0, swing_s=120.0, scale=1.02)
+    learning = TiltKalman(KalmanParams(gyro_full_scale=0.0))
+    estimate = np.array([learning.update(*sample) for sample in zip(t, gyro, accel)])
+    fixed = TiltKalman.batch(t, gyro, accel,
+                             KalmanParams(gyro_full_scale=0.0, scale_correlation_time=0.0))
+    # the gyro reads 1.02·ω: the rate is (1 + m)·(what it reads), m = 1/1.02 − 1
+    assert learning.gyro_scale == pytest.approx(1.0 / 1.02 - 1.0, abs=1e-3)
+    late = t > 100.0
+    def rms(values):
+        return np.sqrt(np.mean(np.angle(np.exp(1j * (values[late] - angle[late]))) ** 2))
+    assert rms(estimate) < 0.2 * rms(fixed)
+
+
+@pytest.mark.parametrize('turn_axis', [None, 2])
+def test_a_still_sensor_or_one_turning_about_the_vertical_learns_no_scale(turn_axis):
+    t, gyro, accel = still(angle=0.0)
+    if turn_axis is not None:
+        gyro[:, turn_axis] += 1.0               # 1 rad/s about the vertical: no tilt change
+    f = TiltKalman(KalmanParams(gyro_full_scale=0.0))
+    for sample in zip(t, gyro, accel):
+        f.update(*sample)
+    # before the first rest measures it, the bias turns the filter a little: under 0.1 %
+    assert abs(f.gyro_scale) < 1e-3
+
+
+def test_without_a_scale_error_prior_or_correlation_time_nothing_is_learned():
+    t, gyro, accel, _ = swinging_with_scale_error(rest_s=5.0, swing_s=30.0, scale=1.02)
+    for params in (KalmanParams(gyro_scale_error=0.0), KalmanParams(scale_correlation_time=0.0)):
+        f = TiltKalman(params)
+        for sample in zip(t, gyro, accel):
+            f.update(*sample)
+        assert f.gyro_scale == 0.0
 
 
 def test_batch_equals_per_sample_through_rest_motion_and_a_gap():
@@ -187,18 +223,36 @@ def rms_after(t, estimate, angle, start, stop):
 
 def test_after_a_clipped_turn_the_accelerometer_is_trusted_until_the_angle_is_back():
     t, gyro, accel, angle = clipped_turn()
-    known = TiltKalman.batch(t, gyro, accel, KalmanParams())
-    ignored = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0,
-                                                            gyro_clip_detection=False))
+    # the scale is not learned here: a filter blind to the clip would take it for a scale
+    # error (the next test)
+    fixed = KalmanParams(scale_correlation_time=0.0)
+    known = TiltKalman.batch(t, gyro, accel, fixed)
+    ignored = TiltKalman.batch(t, gyro, accel, dataclasses.replace(
+        fixed, gyro_full_scale=0.0, gyro_clip_detection=False))
     assert rms_after(t, known, angle, 1.3, 3.0) < 0.2 * rms_after(t, ignored, angle, 1.3, 3.0)
+
+
+def test_a_clipped_turn_teaches_no_gyro_scale():
+    t, gyro, accel, _ = clipped_turn()
+    for params in (KalmanParams(), KalmanParams(gyro_full_scale=0.0)):   # known, or found
+        f = TiltKalman(params)
+        for sample in zip(t, gyro, accel):
+            f.update(*sample)
+        assert abs(f.gyro_scale) < 1e-3
+    blind = TiltKalman(KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=False))
+    for sample in zip(t, gyro, accel):
+        blind.update(*sample)
+    assert blind.gyro_scale > 0.05      # the turn it missed, read as a scale error
 
 
 def test_an_unknown_full_scale_is_found_from_the_clipped_readings():
     t, gyro, accel, angle = clipped_turn(full_scale=math.radians(300.0))
-    found = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0))
-    known = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=math.radians(300.0)))
-    ignored = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0,
-                                                            gyro_clip_detection=False))
+    fixed = KalmanParams(gyro_full_scale=0.0, scale_correlation_time=0.0)   # as above
+    found = TiltKalman.batch(t, gyro, accel, fixed)
+    known = TiltKalman.batch(t, gyro, accel, dataclasses.replace(
+        fixed, gyro_full_scale=math.radians(300.0)))
+    ignored = TiltKalman.batch(t, gyro, accel, dataclasses.replace(
+        fixed, gyro_clip_detection=False))
     assert rms_after(t, found, angle, 1.3, 3.0) < 0.2 * rms_after(t, ignored, angle, 1.3, 3.0)
     assert rms_after(t, found, angle, 1.3, 3.0) < 1.5 * rms_after(t, known, angle, 1.3, 3.0)
 

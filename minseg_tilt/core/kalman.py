@@ -82,6 +82,20 @@ by P_b / (P_b + σ_s²·|ω − b_r|²), where P_b (rad²/s²) is what is not kn
 random walk K_b²·dt. A sensor that rested knows its bias and does not unlearn it while it
 turns fast (BROAD 28, 32: the learned bias drifted by 0.5–1 °/s there); one that never
 rests (the Song trials) keeps learning it from motion.
+
+The gyro's scale factor, learned from the accelerometer: the filter turns by (1 + m)·(ω − b_r)
+and learns m, the gyro's scale-factor error (σ_s, 3 % on the MPU-6050 datasheet, its prior
+standard deviation), as a parameter: it carries J = ∂u/∂m through the recursion (through the
+pre-filter too) and takes the accelerometer as a measurement of it,
+a/g = u + J·(m_true − m) + noise, in a scalar Kalman update of m and its variance P_m. A
+tilting sensor makes J large; a still one or one turning about the up axis leaves m alone.
+The disturbance is not white: its power s (m²/s⁴) counts as s·2τ_c/dt a sample (τ_c its
+correlation time, cross-validated), so translation, taps and vibration teach the scale
+slowly, and nothing is learned on a clipped sample or while P_c is spent. What it learns is
+the gyro's scale against the accelerometer's: on BROAD −0.3 … +0.4 % (BROAD 21:
+1.20° → 0.79°), on the Song MPU-6050 +2.6 % on
+pitch_slow (1.33° → 0.89°) but −0.9 % on roll_slow, where the accelerometer's own angle
+reads 2 % short of the encoder (0.63° → 1.0°).
 """
 
 from collections.abc import Sequence
@@ -127,6 +141,7 @@ KALMAN_RANGES = {
     'accel_bias_z': (-160.0, 160.0),           # m/s²
     'sample_time': (0.0, 10.0),                # s
     'max_gap': (0.001, 3600.0),                # s
+    'scale_correlation_time': (0.0, 100.0),    # s; 0 = the gyro's scale is not learned
 }
 
 
@@ -155,6 +170,7 @@ class KalmanParams:
     accel_bias_z: float = 0.0     # m/s², subtracted from a_z
     sample_time: float = 0.0      # s; the lab's Ts, or 0 to take dt from the stamps
     max_gap: float = 0.5          # s; a longer stamp gap is not integrated
+    scale_correlation_time: float = 30.0   # s, τ_c (crossval); 0 = scale not learned
 
     def __post_init__(self) -> None:
         for name, (low, high) in KALMAN_RANGES.items():
@@ -183,6 +199,7 @@ def coefficients(p: KalmanParams) -> np.ndarray:
     c[kernel.SCALE_ERROR] = p.gyro_scale_error
     c[kernel.CLIP_DETECTION] = float(p.gyro_clip_detection)
     c[kernel.FOLLOW_TIME] = p.bias_follow_time
+    c[kernel.SCALE_CORRELATION] = p.scale_correlation_time
     return c
 
 
@@ -191,6 +208,7 @@ def initial_state(p: KalmanParams) -> np.ndarray:
     x = np.zeros(kernel.STATE_SIZE)
     x[kernel.B] = x[kernel.REST_BIAS] = p.gyro_bias
     x[kernel.BIAS_VAR] = p.gyro_bias_sigma ** 2
+    x[kernel.SCALE_VAR] = p.gyro_scale_error ** 2
     return x
 
 
@@ -241,6 +259,11 @@ class TiltKalman(_TiltEstimator):
     def gyro_bias(self) -> tuple[float, float, float]:
         """Return the estimated gyro bias (rad/s, x y z)."""
         return tuple(float(b) for b in self._state[kernel.B:kernel.B + 3])
+
+    @property
+    def gyro_scale(self) -> float:
+        """Return m, the gyro's scale-factor error learned (fraction: the rate is (1 + m)·ω)."""
+        return float(self._state[kernel.SCALE])
 
     def update(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> float | None:
         """Filter one sample (t s, gyro rad/s, accel m/s², x y z); return θ (rad) or None."""

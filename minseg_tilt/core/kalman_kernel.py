@@ -51,7 +51,13 @@ CENTER_EXPM1 = 51   # (5) 1 − exp(−a·dt_c)
 RATES = 56          # (5) 1/T_w, 1/T_l, K_b/N_g, 1/T_f, k₁ (1/s)
 MAX_RATE = 61       # the largest of them, 1/s
 K2 = 62             # k₂ = √(q_b/r), 1/s²
-STATE_SIZE = 63
+SCALE = 63          # m: the gyro's scale-factor error learned (fraction): the rate is (1 + m)·ω
+J_U = 64            # (3) ∂u/∂m, in g
+J_F = 67            # (3) ∂f/∂m, in g
+SCALE_VAR = 70      # P_m: what is not known of m (its variance)
+SCALE_SAVED = 71    # (2) m and P_m before the last new peak |ω|: a clip found there undoes
+                    # what its first readings, taken as read, taught m
+STATE_SIZE = 73
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
@@ -81,7 +87,8 @@ ACCEL_BIAS_Z = 13     # m/s²
 SCALE_ERROR = 14      # σ_s: the gyro's scale-factor and cross-axis error (fraction)
 CLIP_DETECTION = 15   # 1 = find the clipping level from the data when SATURATION is 0
 FOLLOW_TIME = 16      # s: before any rest, b_r follows the learned bias with it (0 = never)
-COEFFICIENT_SIZE = 17
+SCALE_CORRELATION = 17   # τ_c, s: the disturbance's correlation time in m's update; 0 = off
+COEFFICIENT_SIZE = 18
 
 
 @njit
@@ -248,10 +255,14 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
 
     # A_r = exp(−[(ω − b_r)·dt]×) (Rodrigues): A·w = κ·w + s·(φ × w) + k·(φ·w)·φ
     if ok:
-        px, py, pz = -(gx - rbx) * dt, -(gy - rby) * dt, -(gz - rbz) * dt
+        # the turn (ω − b_r)·dt as read (rad), and A_r of it times the learned scale (1 + m)
+        wx, wy, wz = (gx - rbx) * dt, (gy - rby) * dt, (gz - rbz) * dt
+        factor = 1.0 + x[SCALE]
+        px, py, pz = -factor * wx, -factor * wy, -factor * wz
         s, k, kappa = rodrigues(px, py, pz)
     else:
         px = py = pz = s = k = kappa = 0.0   # a seed: A = 0, nothing is propagated
+        wx = wy = wz = 0.0
 
     # a clipped rate (Task 7) is a lower bound: it is integrated as read, and the angle it
     # missed, of the order of the full scale times the step, is not known until the
@@ -270,13 +281,20 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     # the pre-filter f = (1 − k_f)·A_r·f + k_f·a/g
     if c[LOWPASS_TIME] <= 0.0:
         fx, fy, fz = mx, my, mz
+        jfx = jfy = jfz = 0.0
     else:
         k_f = max(x[K_LOWPASS], clip_gain) if ok else 1.0
         tx, ty, tz = turned(px, py, pz, s, k, kappa, x[F], x[F + 1], x[F + 2])
         fx = (1.0 - k_f) * tx + k_f * mx
         fy = (1.0 - k_f) * ty + k_f * my
         fz = (1.0 - k_f) * tz + k_f * mz
+        # ∂f/∂m = (1 − k_f)·(A_r·∂f/∂m − w × A_r·f), w the turn as read
+        qx, qy, qz = turned(px, py, pz, s, k, kappa, x[J_F], x[J_F + 1], x[J_F + 2])
+        jfx = (1.0 - k_f) * (qx - (wy * tz - wz * ty))
+        jfy = (1.0 - k_f) * (qy - (wz * tx - wx * tz))
+        jfz = (1.0 - k_f) * (qz - (wx * ty - wy * tx))
     x[F], x[F + 1], x[F + 2] = fx, fy, fz
+    x[J_F], x[J_F + 1], x[J_F + 2] = jfx, jfy, jfz
 
     # the bias-free reference ū = (1 − k_ref)·A_r·ū + k_ref·f
     k_ref = reference_gain if ok else 1.0
@@ -313,6 +331,33 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         bx = (1.0 - rest_gain) * bx + rest_gain * lgx
         by = (1.0 - rest_gain) * by + rest_gain * lgy
         bz = (1.0 - rest_gain) * bz + rest_gain * lgz
+    # the gyro's scale: ∂u/∂m = (1 − g₁)·(A_r·∂u/∂m − w × A_r·u) + g₁·∂f/∂m, and the
+    # accelerometer a/g = u + J·(m_true − m) + noise updates m (a scalar Kalman update),
+    # the disturbance power s counted with its correlation time τ_c: s·2τ_c/dt a sample
+    # a clipped sample's turn was not read: the past tells the scale nothing from there on
+    if saturated:
+        jux = juy = juz = jfx = jfy = jfz = 0.0
+        x[J_F], x[J_F + 1], x[J_F + 2] = 0.0, 0.0, 0.0
+    else:
+        qx, qy, qz = turned(px, py, pz, s, k, kappa, x[J_U], x[J_U + 1], x[J_U + 2])
+        jux = (1.0 - g1) * (qx - (wy * tz - wz * ty)) + g1 * jfx
+        juy = (1.0 - g1) * (qy - (wz * tx - wx * tz)) + g1 * jfy
+        juz = (1.0 - g1) * (qz - (wx * ty - wy * tx)) + g1 * jfz
+    x[J_U], x[J_U + 1], x[J_U + 2] = jux, juy, juz
+    tau = c[SCALE_CORRELATION]
+    if ok and tau > 0.0 and not saturated and clip_var == 0.0:
+        noise = (c[ACCEL_NOISE] * c[ACCEL_NOISE] + 2.0 * tau * power) / (dt * g * g)
+        scale_var = x[SCALE_VAR]
+        information = (jux * jux + juy * juy + juz * juz) / noise
+        change = (scale_var * (jux * (mx - ux) + juy * (my - uy) + juz * (mz - uz)) / noise
+                  / (1.0 + scale_var * information))
+        x[SCALE] += change
+        x[SCALE_VAR] = scale_var / (1.0 + scale_var * information)
+        # u and f are what the new m would have made of the past: u + J_u·Δm, f + J_f·Δm
+        ux, uy, uz = ux + jux * change, uy + juy * change, uz + juz * change
+        x[F] += jfx * change
+        x[F + 1] += jfy * change
+        x[F + 2] += jfz * change
     x[U], x[U + 1], x[U + 2] = ux, uy, uz
     x[B], x[B + 1], x[B + 2] = bx, by, bz
     return math.atan2(uy, uz)
@@ -320,7 +365,11 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
 
 @njit
 def _clipped(x, axis: int, value: float) -> bool:
-    """Return True when |ω| = value (rad/s) on the axis is at its clipping level, found here."""
+    """
+    Return True when |ω| = value (rad/s) on the axis is at its clipping level, found here.
+
+    A level found restores m and P_m to what they were before its run of readings began.
+    """
     level = x[CLIP_LEVEL + axis]
     if level > 0.0:
         return value >= level
@@ -328,10 +377,12 @@ def _clipped(x, axis: int, value: float) -> bool:
     if value > peak:
         x[PEAK + axis] = value
         x[PEAK_RUN + axis] = 1.0
+        x[SCALE_SAVED], x[SCALE_SAVED + 1] = x[SCALE], x[SCALE_VAR]
     elif value == peak:
         x[PEAK_RUN + axis] += 1.0
         if x[PEAK_RUN + axis] >= CLIP_RUN and peak >= MIN_FULL_SCALE:
             x[CLIP_LEVEL + axis] = peak
+            x[SCALE], x[SCALE_VAR] = x[SCALE_SAVED], x[SCALE_SAVED + 1]
             return True
     else:
         x[PEAK_RUN + axis] = 0.0
@@ -398,3 +449,23 @@ def run(x, c, ok, dt, gyro, accel, angle, bias) -> None:
         bias[i, 0] = x[B]
         bias[i, 1] = x[B + 1]
         bias[i, 2] = x[B + 2]
+
+
+@njit
+def run_figures(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bias_yz) -> None:
+    """
+    Run :func:`step` over every sample as :func:`run`, writing what the smoother reads.
+
+    θ (N,) rad, the learned x bias b_x (N,) rad/s, P_b (N,) rad²/s², the x rest bias b_r,x
+    (N,) rad/s and the learned y and z biases (N, 2) rad/s after each sample. It lives here,
+    beside step, because numba's cache of a compiled caller is not refreshed when a function
+    it inlines from another file changes.
+    """
+    for i in range(len(dt)):
+        angle[i] = step(x, c, ok[i], dt[i], gyro[i, 0], gyro[i, 1], gyro[i, 2],
+                        accel[i, 0], accel[i, 1], accel[i, 2])
+        bias[i] = x[B]
+        bias_var[i] = x[BIAS_VAR]
+        rest_bias[i] = x[REST_BIAS]
+        bias_yz[i, 0] = x[B + 1]
+        bias_yz[i, 1] = x[B + 2]

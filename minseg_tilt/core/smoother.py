@@ -95,9 +95,6 @@ import numpy as np
 
 CONSISTENCY_WINDOW = 10.0  # filter time constants 1/k₁ over which ⟨d²⟩ is averaged
 TINY = np.finfo(float).tiny
-BIAS_X = kernel.B                 # the kernel state's learned x bias, rad/s
-BIAS_VARIANCE = kernel.BIAS_VAR   # and its P_b, rad²/s²
-REST_BIAS_X = kernel.REST_BIAS    # the x rest bias b_r, rad/s
 
 
 @dataclass(frozen=True)
@@ -336,24 +333,12 @@ def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     if not COMPILED:
         x, c = x.tolist(), c.tolist()
     figures = [np.empty(len(used)) for _ in range(4)] + [np.empty((len(used), 2))]
-    _run(x, c, steps[used] == Step.OK, dt[used], np.ascontiguousarray(gyro[used]),
-         np.ascontiguousarray(accel[used]), *figures)
+    kernel.run_figures(x, c, steps[used] == Step.OK, dt[used],
+                       np.ascontiguousarray(gyro[used]), np.ascontiguousarray(accel[used]),
+                       *figures)
     for target, values in zip(out, figures):
         target[used] = values
     return PassRun(*out)
-
-
-@njit
-def _run(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bias_yz) -> None:
-    """Run the kernel's step over every sample; write θ (rad), b (rad/s), P_b and b_r,x."""
-    for i in range(len(dt)):
-        angle[i] = kernel.step(x, c, ok[i], dt[i], gyro[i, 0], gyro[i, 1], gyro[i, 2],
-                               accel[i, 0], accel[i, 1], accel[i, 2])
-        bias[i] = x[BIAS_X]
-        bias_var[i] = x[BIAS_VARIANCE]
-        rest_bias[i] = x[REST_BIAS_X]
-        bias_yz[i, 0] = x[BIAS_X + 1]
-        bias_yz[i, 1] = x[BIAS_X + 2]
 
 
 def _smoothed_bias(ahead: PassRun, behind: PassRun, both: np.ndarray, variance_f: np.ndarray,
