@@ -24,7 +24,9 @@ recording, and on how many it is worse than the best peer by more than 0.1° or 
 itself picked by a rule on these recordings, that row is in sample, and the rule's rows
 are its honest score. The value each rule picks on all recordings is printed too (that is
 what a default chosen by the rule becomes), but its in-sample score is not.
-The peers (bench/peers.py) are scored on the same recordings for the comparison.
+The peers (bench/peers.py) are scored on the same recordings for the comparison, the
+fixed-step ones (VQF, ahrs' complementary) also on the recordings resampled to uniform steps
+(``@uniform``, as bench/accuracy.py does); "the best peer" is the best of all of these.
 
 Usage: ``.venv/bin/python bench/crossval.py [--data DIR] [--out DIR]``.
 """
@@ -189,6 +191,11 @@ def _run(args, recordings: list[Recording], names: list[str], kinds: list[str]) 
     for name, f in PEERS.items():
         print(f'  peer {name} on {len(recordings)} recordings', file=sys.stderr, flush=True)
         peer_scores[name] = np.array([score(r, f(r.t, r.gyro, r.accel)) for r in recordings])
+    # the fixed-step peers also on uniform steps, as bench/accuracy.py scores them
+    uniform = [accuracy.resampled(r) for r in recordings]
+    for name in accuracy.FIXED_STEP_PEERS:
+        peer_scores[name + accuracy.UNIFORM] = np.array([
+            score(u, PEERS[name](u.t, u.gyro, u.accel)) for u in uniform])
     n = len(recordings)
     schemes = {
         'leave-one-recording-out': [np.arange(n) == j for j in range(n)],
@@ -226,7 +233,8 @@ def _run(args, recordings: list[Recording], names: list[str], kinds: list[str]) 
                 rows.append(('kalman as shipped (in sample where a default was picked here)',
                              row))
     for name, values in peer_scores.items():
-        others = {k: v for k, v in peer_scores.items() if k != name}
+        base = name.split(accuracy.UNIFORM)[0]
+        others = {k: v for k, v in peer_scores.items() if k.split(accuracy.UNIFORM)[0] != base}
         rows.append((name, summary(values, others | {'kalman': np.full(n, np.inf)}, names)))
     table = markdown(rows, results, len(recordings), kinds)
     print(table)

@@ -118,6 +118,7 @@ def test_a_gyro_scale_error_is_learned_from_the_accelerometer_while_the_sensor_t
     # the gyro reads 1.02·ω: the rate is (1 + m)·(what it reads), m = 1/1.02 − 1
     assert learning.gyro_scale == pytest.approx(1.0 / 1.02 - 1.0, abs=1e-3)
     late = t > 100.0
+
     def rms(values):
         return np.sqrt(np.mean(np.angle(np.exp(1j * (values[late] - angle[late]))) ** 2))
     assert rms(estimate) < 0.2 * rms(fixed)

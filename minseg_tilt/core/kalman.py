@@ -87,15 +87,16 @@ The gyro's scale factor, learned from the accelerometer: the filter turns by (1 
 and learns m, the gyro's scale-factor error (σ_s, 3 % on the MPU-6050 datasheet, its prior
 standard deviation), as a parameter: it carries J = ∂u/∂m through the recursion (through the
 pre-filter too) and takes the accelerometer as a measurement of it,
-a/g = u + J·(m_true − m) + noise, in a scalar Kalman update of m and its variance P_m. A
-tilting sensor makes J large; a still one or one turning about the up axis leaves m alone.
-The disturbance is not white: its power s (m²/s⁴) counts as s·2τ_c/dt a sample (τ_c its
-correlation time, cross-validated), so translation, taps and vibration teach the scale
-slowly, and nothing is learned on a clipped sample or while P_c is spent. What it learns is
-the gyro's scale against the accelerometer's: on BROAD −0.3 … +0.4 % (BROAD 21:
-1.20° → 0.79°), on the Song MPU-6050 +2.6 % on
-pitch_slow (1.33° → 0.89°) but −0.9 % on roll_slow, where the accelerometer's own angle
-reads 2 % short of the encoder (0.63° → 1.0°).
+a/g = u + J·(m_true − m) + noise, in a scalar Kalman update of m and its variance P_m that
+moves u and f by J·Δm as well. A tilting sensor makes J large; a still one, or one turning
+about the up axis, leaves m alone. The disturbance is not white: its power s (m²/s⁴) counts
+as s·2τ_c/dt a sample (τ_c its correlation time, cross-validated), so translation, taps and
+vibration teach the scale slowly. A clipped sample resets J and teaches nothing while P_c is
+spent, and a clipping level found from the data restores m and P_m to what they were before
+the readings that revealed it. What it learns is the gyro's scale against the
+accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
++2.5 % on pitch_slow (1.33° → 0.82°) but −0.85 % on roll_slow, where the accelerometer's own
+angle reads 2 % short of the encoder (0.63° → 0.92°).
 """
 
 from collections.abc import Sequence

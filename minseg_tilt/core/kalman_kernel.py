@@ -55,8 +55,9 @@ SCALE = 63          # m: the gyro's scale-factor error learned (fraction): the r
 J_U = 64            # (3) ∂u/∂m, in g
 J_F = 67            # (3) ∂f/∂m, in g
 SCALE_VAR = 70      # P_m: what is not known of m (its variance)
-SCALE_SAVED = 71    # (2) m and P_m before the last new peak |ω|: a clip found there undoes
-                    # what its first readings, taken as read, taught m
+# (2) m and P_m before the last new peak |ω|: a clip found there undoes what its first
+# readings, taken as read, taught m
+SCALE_SAVED = 71
 STATE_SIZE = 73
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
