@@ -314,6 +314,27 @@ def test_a_clipped_run_that_reaches_the_end_is_carried_by_the_rate_from_before_i
     assert np.all(np.diff(result.std[tail]) > 0.0)   # what is not known grows to the end
 
 
+def swinging(gyro_scale, seconds=120.0, rate=100.0):
+    """Return t, gyro, accel, angle: ±80° swings about x, the gyro reading gyro_scale·ω."""
+    t = np.arange(int(seconds * rate)) / rate
+    angle = math.radians(80.0) * np.sin(2.0 * math.pi * 0.1 * t)
+    omega = np.gradient(angle, t)
+    gyro = np.column_stack([gyro_scale * omega, np.zeros(len(t)), np.zeros(len(t))])
+    accel = 9.80665 * np.column_stack([np.zeros(len(t)), np.sin(angle), np.cos(angle)])
+    return t, gyro, accel, angle
+
+
+def test_sigma_holds_the_angle_scale_the_gyro_and_the_accelerometer_disagree_on():
+    late = slice(6000, None)
+    t, gyro, accel, angle = swinging(1.02)
+    disagreeing = smooth(t, gyro, accel, KalmanParams())
+    # m ≈ 1/1.02 − 1: which sensor is right is not known, so σ ≥ |m·θ|
+    assert np.all(disagreeing.std[late] >= 0.019 * np.abs(disagreeing.tilt[late]))
+    t, gyro, accel, angle = swinging(1.0)
+    agreeing = smooth(t, gyro, accel, KalmanParams())
+    assert np.median(agreeing.std[late]) < 0.1 * np.median(disagreeing.std[late])
+
+
 def test_the_lab_session_is_smoothed_better_than_the_causal_filter():
     sim = simulate(lab_session(), 100.0)
     result = smooth(sim.t, sim.gyro, sim.accel, CALIBRATED)

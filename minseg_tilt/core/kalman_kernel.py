@@ -453,14 +453,15 @@ def run(x, c, ok, dt, gyro, accel, angle, bias) -> None:
 
 
 @njit
-def run_figures(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bias_yz) -> None:
+def run_figures(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bias_yz,
+                scale) -> None:
     """
     Run :func:`step` over every sample as :func:`run`, writing what the smoother reads.
 
     θ (N,) rad, the learned x bias b_x (N,) rad/s, P_b (N,) rad²/s², the x rest bias b_r,x
-    (N,) rad/s and the learned y and z biases (N, 2) rad/s after each sample. It lives here,
-    beside step, because numba's cache of a compiled caller is not refreshed when a function
-    it inlines from another file changes.
+    (N,) rad/s, the learned y and z biases (N, 2) rad/s and the learned scale m (N,) after
+    each sample. It lives here, beside step, because numba's cache of a compiled caller is
+    not refreshed when a function it inlines from another file changes.
     """
     for i in range(len(dt)):
         angle[i] = step(x, c, ok[i], dt[i], gyro[i, 0], gyro[i, 1], gyro[i, 2],
@@ -470,3 +471,4 @@ def run_figures(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bia
         rest_bias[i] = x[REST_BIAS]
         bias_yz[i, 0] = x[B + 1]
         bias_yz[i, 1] = x[B + 2]
+        scale[i] = x[SCALE]

@@ -66,9 +66,11 @@ accelerometer's disturbance (motion, taps, vibration) around the sample. For it 
 variance gets the zero-phase path's own variance for white accelerometer noise of the
 power the data show (:func:`zero_phase_variance`), the residual ε = θ_a − θ (θ_a =
 atan2(a_y, a_z) less the offsets) averaged over the same window, r' = ⟨ε²⟩·dt (rad²·s).
-Where the disturbance is white it is counted in both terms (σ is then conservative); a
-wrong accelerometer offset, a scale error or a timing error of the reference is in
-neither.
+Where the disturbance is white it is counted in both terms (σ is then conservative). The
+passes learn the gyro's scale factor against the accelerometer (m, the kernel's); which of
+the two sensors holds the angle's true scale no sensor tells, so (m·θ)² is added (m the
+mean of the passes' last estimates). A wrong accelerometer offset, or a scale or timing
+error of the reference itself, is in none of these.
 
 A gyro whose full scale is not configured (gyro_full_scale 0) has its clipping level
 found once over the whole recording (:func:`recording_clip_level`) for both passes: the
@@ -239,8 +241,8 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     kept = used[finite]
     if len(kept) == 0:
         return Smoothed(tilt, std, forward, backward)
-    ahead = PassRun(*(values[finite] for values in (ahead.tilt, ahead.bias, ahead.bias_var,
-                                                    ahead.rest_bias, ahead.bias_yz)))
+    ahead = PassRun(*(values[finite] for values in (
+        ahead.tilt, ahead.bias, ahead.bias_var, ahead.rest_bias, ahead.bias_yz, ahead.scale)))
     forward[kept] = ahead.tilt
     tk, rate, a = t[kept], gyro[kept], accel[kept]
     seed, last, dt = _stretches(tk, p)
@@ -296,6 +298,9 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     residual = wrap_angle(accel_tilt - tilt_kept)
     power = _window_mean(residual ** 2, np.ones(len(kept)), half_width) * dt   # rad²·s
     combined += zero_phase_variance(power, p)
+    # the gyro and the accelerometer disagree on the angle's scale by the m the passes
+    # learned; which of the two is right no sensor tells, so the angle is uncertain by m·θ
+    combined += (_learned_scale(ahead, behind) * tilt_kept) ** 2
     tilt[kept] = tilt_kept
     std[kept] = np.sqrt(combined)
     if len(kept) == 1 and p.sample_time <= 0.0:
@@ -312,6 +317,7 @@ class PassRun:
     bias_var: np.ndarray    # (N,) rad²/s², P_b: what no rest has told of the bias
     rest_bias: np.ndarray   # (N,) rad/s, the rest bias b_r,x the pre-filter turns with
     bias_yz: np.ndarray     # (N, 2) rad/s, the learned y and z gyro biases
+    scale: np.ndarray       # (N,) the learned gyro scale-factor error m (fraction)
 
 
 def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
@@ -326,19 +332,27 @@ def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     n = len(t)
     steps, dt = classify_steps(t, params.sample_time, params.max_gap)
     used = np.flatnonzero(steps <= Step.RESTART)
-    out = [np.full(n, np.nan) for _ in range(4)] + [np.full((n, 2), np.nan)]
+    out = ([np.full(n, np.nan) for _ in range(4)] + [np.full((n, 2), np.nan)]
+           + [np.full(n, np.nan)])
     if len(used) == 0:
         return PassRun(*out)
     x, c = initial_state(params), coefficients(params)
     if not COMPILED:
         x, c = x.tolist(), c.tolist()
-    figures = [np.empty(len(used)) for _ in range(4)] + [np.empty((len(used), 2))]
+    figures = ([np.empty(len(used)) for _ in range(4)] + [np.empty((len(used), 2))]
+               + [np.empty(len(used))])
     kernel.run_figures(x, c, steps[used] == Step.OK, dt[used],
                        np.ascontiguousarray(gyro[used]), np.ascontiguousarray(accel[used]),
                        *figures)
     for target, values in zip(out, figures):
         target[used] = values
     return PassRun(*out)
+
+
+def _learned_scale(ahead: PassRun, behind: PassRun) -> float:
+    """Return the gyro scale-factor error m (fraction) the two passes learned, their mean."""
+    learned = [run.scale[np.isfinite(run.scale)] for run in (ahead, behind)]
+    return float(np.mean([values[-1] for values in learned if len(values)]))
 
 
 def _smoothed_bias(ahead: PassRun, behind: PassRun, both: np.ndarray, variance_f: np.ndarray,
