@@ -43,7 +43,7 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import accuracy  # noqa: E402
-from datasets import DataError, load_all, writable_folder  # noqa: E402
+from datasets import DataError, load_all, resampled, writable_folder  # noqa: E402
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman, warm_up  # noqa: E402
 from minseg_tilt.core.recordings import Recording, score  # noqa: E402
 from minseg_tilt.core.smoother import smooth  # noqa: E402
@@ -105,7 +105,7 @@ def score_matrix(recordings: list[Recording], options: list[dict]) -> np.ndarray
 
 
 def smoother_kept(recordings: list[Recording], options: list[dict]) -> np.ndarray:
-    """Return, for each option (rows) and recording, whether its smoother beats the filter."""
+    """Return, for each option (rows) and recording, whether its smoother is no worse."""
     out = np.empty((len(options), len(recordings)), bool)
     for i, option in enumerate(options):
         params = dataclasses.replace(BASE, **option)
@@ -192,7 +192,7 @@ def _run(args, recordings: list[Recording], names: list[str], kinds: list[str]) 
         print(f'  peer {name} on {len(recordings)} recordings', file=sys.stderr, flush=True)
         peer_scores[name] = np.array([score(r, f(r.t, r.gyro, r.accel)) for r in recordings])
     # the fixed-step peers also on uniform steps, as bench/accuracy.py scores them
-    uniform = [accuracy.resampled(r) for r in recordings]
+    uniform = [resampled(r) for r in recordings]
     for name in accuracy.FIXED_STEP_PEERS:
         peer_scores[name + accuracy.UNIFORM] = np.array([
             score(u, PEERS[name](u.t, u.gyro, u.accel)) for u in uniform])

@@ -55,11 +55,12 @@ KALMAN_SPECS = (
          '(|a| - g)^2, the disturbance power', 's', KALMAN_RANGES['disturbance_window']),
     Spec('gyro_scale_error', _DEFAULTS.gyro_scale_error, 'Gyro scale-factor error as a '
          'fraction of the rate (MPU-6050 datasheet: 3 %): while it exceeds what is not known '
-         'of the bias, motion does not teach the bias, and the learned scale stays within '
-         'about it; 0 = always learn the bias from motion, never the scale', '1',
+         'of the bias, motion does not teach the bias; the prior of the learned scale, which '
+         'stays within 3 times it; 0 = always learn the bias from motion, never the scale',
+         '1',
          KALMAN_RANGES['gyro_scale_error']),
     Spec('scale_correlation_time', _DEFAULTS.scale_correlation_time, 'The gyro scale '
-         'factor is learned from the accelerometer (within gyro_scale_error); the '
+         'factor is learned from the accelerometer (within 3 x gyro_scale_error); the '
          'acceleration not explained by gravity counts as a disturbance of this correlation '
          'time, so the larger, the slower it teaches the scale; 0 = the scale is not learned',
          's', KALMAN_RANGES['scale_correlation_time']),

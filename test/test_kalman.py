@@ -5,8 +5,9 @@ import dataclasses
 import math
 from pathlib import Path
 
+from minseg_tilt.core import kalman_kernel as kernel
 from minseg_tilt.core.estimators import ComplementaryFilter, EstimatorParams
-from minseg_tilt.core.kalman import coefficients, KalmanParams, TiltKalman
+from minseg_tilt.core.kalman import coefficients, initial_state, KalmanParams, TiltKalman
 from minseg_tilt.core.kalman_kernel import gains
 from minseg_tilt.core.recordings import find_recordings, load_recording
 from minseg_tilt.core.recursion import linear_recursion
@@ -134,6 +135,49 @@ def test_a_still_sensor_or_one_turning_about_the_vertical_learns_no_scale(turn_a
         f.update(*sample)
     # before the first rest measures it, the bias turns the filter a little: under 0.1 %
     assert abs(f.gyro_scale) < 1e-3
+
+
+def test_the_scale_sensitivity_is_the_finite_difference_of_the_estimate():
+    # J = ∂u/∂m as the kernel carries it; without the bias terms (no bias learned, no rest)
+    # it is the exact derivative, which the kernel's J leaves them out of
+    t, gyro, accel, _ = swinging_with_scale_error(rest_s=1.0, swing_s=20.0, bias=0.0)
+    params = KalmanParams(gyro_full_scale=0.0, scale_correlation_time=0.0, gyro_bias_walk=0.0,
+                          gyro_bias_sigma=0.0, bias_follow_time=0.0, rest_gyro_threshold=0.0)
+    c = coefficients(params)
+    base, moved = initial_state(params), initial_state(params)
+    moved[kernel.SCALE] = 1e-6
+    errors = []
+    for k in range(len(t)):
+        dt = 0.0 if k == 0 else t[k] - t[k - 1]
+        for x in (base, moved):
+            kernel.step(x, c, k > 0, dt, *gyro[k], *accel[k])
+        sensitivity = base[kernel.J_U:kernel.J_U + 3]
+        difference = (moved[kernel.U:kernel.U + 3] - base[kernel.U:kernel.U + 3]) / 1e-6
+        errors.append(np.max(np.abs(difference - sensitivity)))
+    assert np.max(errors) < 1e-3
+
+
+def test_the_learned_scale_stays_within_three_times_the_datasheet_tolerance():
+    t, gyro, accel, _ = swinging_with_scale_error(rest_s=5.0, swing_s=60.0, scale=1.2)
+    f = TiltKalman(KalmanParams(gyro_full_scale=0.0))
+    for sample in zip(t, gyro, accel):
+        f.update(*sample)
+    assert f.gyro_scale == pytest.approx(-3.0 * KalmanParams().gyro_scale_error)
+
+
+def test_a_live_change_of_the_scale_prior_or_time_learns_the_scale_anew():
+    t, gyro, accel, _ = swinging_with_scale_error(rest_s=5.0, swing_s=60.0, scale=1.02)
+    f = TiltKalman(KalmanParams(gyro_full_scale=0.0, gyro_scale_error=0.0))
+    half = len(t) // 2
+    for sample in zip(t[:half], gyro[:half], accel[:half]):
+        f.update(*sample)
+    assert f.gyro_scale == 0.0
+    f.params = KalmanParams(gyro_full_scale=0.0)            # the prior now allows a scale
+    for sample in zip(t[half:], gyro[half:], accel[half:]):
+        f.update(*sample)
+    assert f.gyro_scale == pytest.approx(1.0 / 1.02 - 1.0, abs=1e-3)
+    f.params = KalmanParams(gyro_full_scale=0.0, scale_correlation_time=0.0)   # off
+    assert f.gyro_scale == 0.0
 
 
 def test_without_a_scale_error_prior_or_correlation_time_nothing_is_learned():

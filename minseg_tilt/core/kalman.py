@@ -91,7 +91,11 @@ a/g = u + J·(m_true − m) + noise, in a scalar Kalman update of m and its vari
 moves u and f by J·Δm as well. A tilting sensor makes J large; a still one, or one turning
 about the up axis, leaves m alone. The disturbance is not white: its power s (m²/s⁴) counts
 as s·2τ_c/dt a sample (τ_c its correlation time, cross-validated), so translation, taps and
-vibration teach the scale slowly. A clipped sample resets J and teaches nothing while P_c is
+vibration teach the scale slowly (s holds the white noise too: a faster rate learns more
+slowly). m stays within 3·σ_s and is a constant of the sensor (P_m only shrinks; a live
+change of σ_s or τ_c learns it anew). J leaves out the bias loop's answer to m, and m and b
+have no cross-covariance: before any rest, a turn at a constant rate takes part of a bias
+for a scale. A clipped sample resets J and teaches nothing while P_c is
 spent, and a clipping level found from the data restores m and P_m to what they were before
 the readings that revealed it. What it learns is the gyro's scale against the
 accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
@@ -241,6 +245,7 @@ class TiltKalman(_TiltEstimator):
 
     @params.setter
     def params(self, value: KalmanParams) -> None:
+        old = getattr(self, '_params', None)
         self._params = value
         self._coefficients = coefficients(value)
         if not COMPILED:
@@ -248,6 +253,11 @@ class TiltKalman(_TiltEstimator):
         if hasattr(self, '_state'):
             self._state[kernel.CACHE_DT] = 0.0   # what depended on the old tuning
             self._state[kernel.CENTER] = 0.0
+            if (old.gyro_scale_error, old.scale_correlation_time) != (
+                    value.gyro_scale_error, value.scale_correlation_time):
+                # the scale is learned anew under the new prior (or not at all)
+                self._state[kernel.SCALE] = 0.0
+                self._state[kernel.SCALE_VAR] = value.gyro_scale_error ** 2
 
     def reset(self) -> None:
         """Restart: forget the up direction and the learned bias."""
@@ -263,7 +273,7 @@ class TiltKalman(_TiltEstimator):
 
     @property
     def gyro_scale(self) -> float:
-        """Return m, the gyro's scale-factor error learned (fraction: the rate is (1 + m)·ω)."""
+        """Return m, the gyro's learned scale-factor error (the rate is (1 + m)·(ω − b_r))."""
         return float(self._state[kernel.SCALE])
 
     def update(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> float | None:

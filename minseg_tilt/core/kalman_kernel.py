@@ -55,10 +55,10 @@ SCALE = 63          # m: the gyro's scale-factor error learned (fraction): the r
 J_U = 64            # (3) ∂u/∂m, in g
 J_F = 67            # (3) ∂f/∂m, in g
 SCALE_VAR = 70      # P_m: what is not known of m (its variance)
-# (2) m and P_m before the last new peak |ω|: a clip found there undoes what its first
-# readings, taken as read, taught m
+# (3 × 2) per axis, m and P_m before that axis's last new peak |ω|: a clip found there
+# undoes what its first readings, taken as read, taught m
 SCALE_SAVED = 71
-STATE_SIZE = 73
+STATE_SIZE = 77
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
@@ -69,6 +69,10 @@ EXPANSION_RANGE = 1e-4
 # full scale MEMS gyros have (±125 °/s), are taken as that axis's clipping level.
 CLIP_RUN = 3
 MIN_FULL_SCALE = 2.18   # rad/s = 125 °/s
+# The learned scale m stays within 3 σ_s (the gyro's tolerance and the accelerometer's,
+# which m is measured against, together): a run of readings it mistakes for a scale error
+# (a clip too short to be recognised) cannot turn the gyro further than that
+SCALE_BOUND = 3.0
 
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
@@ -346,14 +350,18 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         juz = (1.0 - g1) * (qz - (wx * ty - wy * tx)) + g1 * jfz
     x[J_U], x[J_U + 1], x[J_U + 2] = jux, juy, juz
     tau = c[SCALE_CORRELATION]
-    if ok and tau > 0.0 and not saturated and clip_var == 0.0:
+    jj = jux * jux + juy * juy + juz * juz
+    if ok and tau > 0.0 and not saturated and clip_var == 0.0 and jj > 0.0:
+        # per-sample variance (in g²) of a/g: the white noise N_a²/dt, and the power s of
+        # | |a| − g | (its white part too) counted as a disturbance correlated over τ_c
         noise = (c[ACCEL_NOISE] * c[ACCEL_NOISE] + 2.0 * tau * power) / (dt * g * g)
         scale_var = x[SCALE_VAR]
-        information = (jux * jux + juy * juy + juz * juz) / noise
-        change = (scale_var * (jux * (mx - ux) + juy * (my - uy) + juz * (mz - uz)) / noise
-                  / (1.0 + scale_var * information))
+        expected = noise + scale_var * jj   # the variance of the innovation along J
+        change = scale_var * (jux * (mx - ux) + juy * (my - uy) + juz * (mz - uz)) / expected
+        bound = SCALE_BOUND * c[SCALE_ERROR]
+        change = min(max(x[SCALE] + change, -bound), bound) - x[SCALE]
         x[SCALE] += change
-        x[SCALE_VAR] = scale_var / (1.0 + scale_var * information)
+        x[SCALE_VAR] = scale_var * noise / expected
         # u and f are what the new m would have made of the past: u + J_u·Δm, f + J_f·Δm
         ux, uy, uz = ux + jux * change, uy + juy * change, uz + juz * change
         x[F] += jfx * change
@@ -378,12 +386,12 @@ def _clipped(x, axis: int, value: float) -> bool:
     if value > peak:
         x[PEAK + axis] = value
         x[PEAK_RUN + axis] = 1.0
-        x[SCALE_SAVED], x[SCALE_SAVED + 1] = x[SCALE], x[SCALE_VAR]
+        x[SCALE_SAVED + 2 * axis], x[SCALE_SAVED + 2 * axis + 1] = x[SCALE], x[SCALE_VAR]
     elif value == peak:
         x[PEAK_RUN + axis] += 1.0
         if x[PEAK_RUN + axis] >= CLIP_RUN and peak >= MIN_FULL_SCALE:
             x[CLIP_LEVEL + axis] = peak
-            x[SCALE], x[SCALE_VAR] = x[SCALE_SAVED], x[SCALE_SAVED + 1]
+            x[SCALE], x[SCALE_VAR] = x[SCALE_SAVED + 2 * axis], x[SCALE_SAVED + 2 * axis + 1]
             return True
     else:
         x[PEAK_RUN + axis] = 0.0

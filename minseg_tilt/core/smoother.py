@@ -69,8 +69,9 @@ atan2(a_y, a_z) less the offsets) averaged over the same window, r' = ⟨ε²⟩
 Where the disturbance is white it is counted in both terms (σ is then conservative). The
 passes learn the gyro's scale factor against the accelerometer (m, the kernel's); which of
 the two sensors holds the angle's true scale no sensor tells, so (m·θ)² is added (m the
-mean of the passes' last estimates). A wrong accelerometer offset, or a scale or timing
-error of the reference itself, is in none of these.
+RMS of the passes' last estimates; a rule of thumb, θ counted from the level). A wrong
+accelerometer offset, or a scale or timing error of the reference itself, is in none of
+these.
 
 A gyro whose full scale is not configured (gyro_full_scale 0) has its clipping level
 found once over the whole recording (:func:`recording_clip_level`) for both passes: the
@@ -299,7 +300,8 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     power = _window_mean(residual ** 2, np.ones(len(kept)), half_width) * dt   # rad²·s
     combined += zero_phase_variance(power, p)
     # the gyro and the accelerometer disagree on the angle's scale by the m the passes
-    # learned; which of the two is right no sensor tells, so the angle is uncertain by m·θ
+    # learned; which of the two is right no sensor tells: the angle is taken as uncertain by
+    # m·θ (a rule of thumb: how an angle's scale error grows from the level, θ = 0)
     combined += (_learned_scale(ahead, behind) * tilt_kept) ** 2
     tilt[kept] = tilt_kept
     std[kept] = np.sqrt(combined)
@@ -350,9 +352,9 @@ def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
 
 
 def _learned_scale(ahead: PassRun, behind: PassRun) -> float:
-    """Return the gyro scale-factor error m (fraction) the two passes learned, their mean."""
+    """Return the size of the gyro scale-factor error m (fraction) the passes learned, RMS."""
     learned = [run.scale[np.isfinite(run.scale)] for run in (ahead, behind)]
-    return float(np.mean([values[-1] for values in learned if len(values)]))
+    return float(np.sqrt(np.mean([values[-1] ** 2 for values in learned if len(values)])))
 
 
 def _smoothed_bias(ahead: PassRun, behind: PassRun, both: np.ndarray, variance_f: np.ndarray,
