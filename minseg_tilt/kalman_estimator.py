@@ -57,8 +57,7 @@ KALMAN_SPECS = (
          'fraction of the rate (MPU-6050 datasheet: 3 %): while it exceeds what is not known '
          'of the bias, motion does not teach the bias; the prior of the learned scale, which '
          'stays within 3 times it; 0 = always learn the bias from motion, never the scale',
-         '1',
-         KALMAN_RANGES['gyro_scale_error']),
+         '1', KALMAN_RANGES['gyro_scale_error']),
     Spec('scale_correlation_time', _DEFAULTS.scale_correlation_time, 'The gyro scale '
          'factor is learned from the accelerometer (within 3 x gyro_scale_error); the '
          'acceleration not explained by gravity counts as a disturbance of this correlation '
