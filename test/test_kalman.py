@@ -157,6 +157,21 @@ def test_the_scale_sensitivity_is_the_finite_difference_of_the_estimate():
     assert np.max(errors) < 1e-3
 
 
+def test_before_any_rest_a_steady_turn_does_not_teach_the_bias_as_a_scale():
+    # 60 s at 0.3 rad/s with a 0.02 rad/s bias and no rest, then swings: at a constant rate
+    # a scale and a bias read alike, so m waits for the bias to be learned from motion
+    rate = 100.0
+    t = np.arange(int(120 * rate)) / rate
+    omega = np.where(t < 60.0, 0.3, 1.5 * np.sin(t - 60.0))
+    angle = np.cumsum(omega) / rate
+    gyro = np.column_stack([omega + 0.02, np.zeros(len(t)), np.zeros(len(t))])
+    accel = np.column_stack([np.zeros(len(t)), G * np.sin(angle), G * np.cos(angle)])
+    estimate = TiltKalman.batch(t, gyro, accel, KalmanParams(gyro_full_scale=0.0))
+    swinging = t >= 60.0
+    error = np.angle(np.exp(1j * (estimate[swinging] - angle[swinging])))
+    assert math.degrees(np.sqrt(np.mean(error ** 2))) < 1.0
+
+
 def test_the_learned_scale_stays_within_three_times_the_datasheet_tolerance():
     t, gyro, accel, _ = swinging_with_scale_error(rest_s=5.0, swing_s=60.0, scale=1.2)
     f = TiltKalman(KalmanParams(gyro_full_scale=0.0))
@@ -278,7 +293,9 @@ def test_after_a_clipped_turn_the_accelerometer_is_trusted_until_the_angle_is_ba
 
 
 def test_a_clipped_turn_teaches_no_gyro_scale():
-    t, gyro, accel, _ = clipped_turn()
+    t, gyro, accel, _ = clipped_turn(n=900)
+    # the turn after 3 s, once a rest has measured the bias (before it m would not learn)
+    gyro, accel = np.roll(gyro, 200, axis=0), np.roll(accel, 200, axis=0)
     for params in (KalmanParams(), KalmanParams(gyro_full_scale=0.0)):   # known, or found
         f = TiltKalman(params)
         for sample in zip(t, gyro, accel):
@@ -287,7 +304,8 @@ def test_a_clipped_turn_teaches_no_gyro_scale():
     blind = TiltKalman(KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=False))
     for sample in zip(t, gyro, accel):
         blind.update(*sample)
-    assert blind.gyro_scale > 0.05      # the turn it missed, read as a scale error
+    # the turn it missed, read as a scale error beyond the datasheet's tolerance
+    assert blind.gyro_scale > KalmanParams().gyro_scale_error
 
 
 def test_an_unknown_full_scale_is_found_from_the_clipped_readings():

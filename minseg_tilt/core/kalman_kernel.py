@@ -351,7 +351,10 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     x[J_U], x[J_U + 1], x[J_U + 2] = jux, juy, juz
     tau = c[SCALE_CORRELATION]
     jj = jux * jux + juy * juy + juz * juz
-    if ok and tau > 0.0 and not saturated and clip_var == 0.0 and jj > 0.0:
+    # before the first rest the bias is learned from motion, over T_b: m waits that long (at
+    # a steady rate a bias and a scale error read alike)
+    settled = x[REST_COUNT] > 0.0 or clock >= c[FOLLOW_TIME]
+    if ok and tau > 0.0 and not saturated and clip_var == 0.0 and jj > 0.0 and settled:
         # per-sample variance (in g²) of a/g: the white noise N_a²/dt, and the power s of
         # | |a| − g | (its white part too) counted as a disturbance correlated over τ_c
         noise = (c[ACCEL_NOISE] * c[ACCEL_NOISE] + 2.0 * tau * power) / (dt * g * g)
