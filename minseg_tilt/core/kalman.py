@@ -94,13 +94,14 @@ as s·2τ_c/dt a sample (τ_c its correlation time, cross-validated), so transla
 vibration teach the scale slowly (s holds the white noise too: a faster rate learns more
 slowly). m stays within 3·σ_s and is a constant of the sensor (P_m only shrinks; a live
 change of σ_s or τ_c learns it anew). J leaves out the bias loop's answer to m, and m and b
-have no cross-covariance: before any rest, a turn at a constant rate takes part of a bias
-for a scale. A clipped sample resets J and teaches nothing while P_c is
+have no cross-covariance; at a steady rate a bias and a scale read alike, so before the
+first rest, while the bias is learned from motion, m waits T_b (bias_follow_time). A
+clipped sample resets J and teaches nothing while P_c is
 spent, and a clipping level found from the data restores m and P_m to what they were before
 the readings that revealed it. What it learns is the gyro's scale against the
 accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
-+2.5 % on pitch_slow (1.33° → 0.82°) but −0.85 % on roll_slow, where the accelerometer's own
-angle reads 2 % short of the encoder (0.63° → 0.92°).
++2.5 % on pitch_slow (1.33° → 0.85°) but −0.84 % on roll_slow, where the accelerometer's own
+angle reads 2 % short of the encoder (0.63° → 0.90°).
 """
 
 from collections.abc import Sequence
