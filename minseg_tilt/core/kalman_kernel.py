@@ -51,7 +51,7 @@ CENTER_EXPM1 = 51   # (5) 1 − exp(−a·dt_c)
 RATES = 56          # (5) 1/T_w, 1/T_l, K_b/N_g, 1/T_f, k₁ (1/s)
 MAX_RATE = 61       # the largest of them, 1/s
 K2 = 62             # k₂ = √(q_b/r), 1/s²
-SCALE = 63          # m: the gyro's scale-factor error learned (fraction): the rate is (1 + m)·ω
+SCALE = 63          # m: the learned gyro scale-factor error: the rate is (1 + m)·(ω − b_r)
 J_U = 64            # (3) ∂u/∂m, in g
 J_F = 67            # (3) ∂f/∂m, in g
 SCALE_VAR = 70      # P_m: what is not known of m (its variance)
