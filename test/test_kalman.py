@@ -127,7 +127,7 @@ def test_a_gyro_scale_error_is_learned_from_the_accelerometer_while_the_sensor_t
 
 @pytest.mark.parametrize('turn_axis', [None, 2])
 def test_a_still_sensor_or_one_turning_about_the_vertical_learns_no_scale(turn_axis):
-    t, gyro, accel = still(angle=0.0)
+    t, gyro, accel = still(n=12000, angle=0.0)   # 60 s: past the wait of bias_follow_time
     if turn_axis is not None:
         gyro[:, turn_axis] += 1.0               # 1 rad/s about the vertical: no tilt change
     f = TiltKalman(KalmanParams(gyro_full_scale=0.0))
@@ -172,6 +172,41 @@ def test_before_any_rest_a_steady_turn_does_not_teach_the_bias_as_a_scale():
     assert math.degrees(np.sqrt(np.mean(error ** 2))) < 1.0
 
 
+def test_after_a_clipped_turn_the_scale_is_learned_again():
+    rate = 100.0
+    t = np.arange(int(200 * rate)) / rate
+    omega = np.where((t > 5.0) & (t < 5.3), math.radians(350.0),
+                     np.where(t > 10.0, 3.0 * np.sin(2.0 * (t - 10.0)), 0.0))
+    angle = np.cumsum(omega) / rate
+    gyro = np.column_stack([np.clip(1.02 * omega, -4.3633, 4.3633), np.zeros(len(t)),
+                            np.zeros(len(t))])
+    accel = np.column_stack([np.zeros(len(t)), G * np.sin(angle), G * np.cos(angle)])
+    for params in (KalmanParams(), KalmanParams(gyro_full_scale=0.0)):   # known, or found
+        f = TiltKalman(params)
+        for sample in zip(t, gyro, accel):
+            f.update(*sample)
+        assert f.gyro_scale == pytest.approx(1.0 / 1.02 - 1.0, abs=2e-3)
+
+
+def test_with_no_bias_follow_time_the_scale_waits_for_a_rest():
+    params = KalmanParams(gyro_full_scale=0.0, bias_follow_time=0.0)
+    for rest_s, learned in ((0.0, False), (5.0, True)):
+        t, gyro, accel, _ = swinging_with_scale_error(rest_s=rest_s, swing_s=60.0, bias=0.0,
+                                                      scale=1.02)
+        f = TiltKalman(params)
+        for sample in zip(t, gyro, accel):
+            f.update(*sample)
+        assert (f.gyro_scale != 0.0) == learned
+
+
+def test_a_scale_prior_however_wide_never_turns_the_gyro_backwards():
+    t, gyro, accel, _ = swinging_with_scale_error(rest_s=5.0, swing_s=30.0, scale=-1.0)
+    f = TiltKalman(KalmanParams(gyro_full_scale=0.0, gyro_scale_error=1.0))
+    for sample in zip(t, gyro, accel):
+        f.update(*sample)
+    assert f.gyro_scale >= -0.5
+
+
 def test_the_learned_scale_stays_within_three_times_the_datasheet_tolerance():
     t, gyro, accel, _ = swinging_with_scale_error(rest_s=5.0, swing_s=60.0, scale=1.2)
     f = TiltKalman(KalmanParams(gyro_full_scale=0.0))
@@ -192,6 +227,22 @@ def test_a_live_change_of_the_scale_prior_or_time_learns_the_scale_anew():
         f.update(*sample)
     assert f.gyro_scale == pytest.approx(1.0 / 1.02 - 1.0, abs=1e-3)
     f.params = KalmanParams(gyro_full_scale=0.0, scale_correlation_time=0.0)   # off
+    assert f.gyro_scale == 0.0
+
+
+def test_a_clip_found_after_a_live_retune_restores_the_new_start_not_the_old_scale():
+    t, gyro, accel, _ = swinging_with_scale_error(rest_s=5.0, swing_s=60.0, scale=1.02)
+    f = TiltKalman(KalmanParams(gyro_full_scale=0.0))
+    for sample in zip(t, gyro, accel):
+        f.update(*sample)
+    learned = f.gyro_scale
+    assert learned < -0.015
+    last, dt = t[-1], t[1] - t[0]
+    peak = (5.0, 0.0, 0.0)               # a new largest rate: m is snapshot there
+    f.update(last + dt, peak, accel[-1])
+    f.params = KalmanParams(gyro_full_scale=0.0, scale_correlation_time=0.0)   # off
+    for k in range(2, 6):                # the same rate three times more: a clip is found
+        f.update(last + k * dt, peak, accel[-1])
     assert f.gyro_scale == 0.0
 
 
@@ -265,10 +316,10 @@ def test_prefilter_rejects_a_vibration_without_lagging_the_rotation():
     assert with_prefilter < math.radians(0.1)
 
 
-def clipped_turn(full_scale=math.radians(250.0), n=600, rate=100.0):
-    """Return t, gyro, accel, angle: a 350 °/s turn of 0.3 s that the gyro clips."""
+def clipped_turn(full_scale=math.radians(250.0), n=600, rate=100.0, start=1.0):
+    """Return t, gyro, accel, angle: a 350 °/s turn of 0.3 s from start (s), clipped."""
     t = np.arange(n) / rate
-    true_rate = np.where((t > 1.0) & (t < 1.3), math.radians(350.0), 0.0)
+    true_rate = np.where((t > start) & (t < start + 0.3), math.radians(350.0), 0.0)
     angle = np.cumsum(true_rate) / rate
     clipped = np.clip(true_rate, -full_scale, full_scale)
     gyro = np.column_stack([clipped, np.zeros(n), np.zeros(n)])
@@ -293,14 +344,14 @@ def test_after_a_clipped_turn_the_accelerometer_is_trusted_until_the_angle_is_ba
 
 
 def test_a_clipped_turn_teaches_no_gyro_scale():
-    t, gyro, accel, _ = clipped_turn(n=900)
-    # the turn after 3 s, once a rest has measured the bias (before it m would not learn)
-    gyro, accel = np.roll(gyro, 200, axis=0), np.roll(accel, 200, axis=0)
+    # the turn at 3 s, once a rest has measured the bias (before it m would not learn)
+    t, gyro, accel, _ = clipped_turn(n=900, start=3.0)
     for params in (KalmanParams(), KalmanParams(gyro_full_scale=0.0)):   # known, or found
         f = TiltKalman(params)
         for sample in zip(t, gyro, accel):
             f.update(*sample)
-        assert abs(f.gyro_scale) < 1e-3
+        # what the recovery from the clip leaves: under a tenth of the datasheet's tolerance
+        assert abs(f.gyro_scale) < 0.1 * KalmanParams().gyro_scale_error
     blind = TiltKalman(KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=False))
     for sample in zip(t, gyro, accel):
         blind.update(*sample)

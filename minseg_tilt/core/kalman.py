@@ -92,13 +92,14 @@ moves u and f by J·Δm as well. A tilting sensor makes J large; a still one, or
 about the up axis, leaves m alone. The disturbance is not white: its power s (m²/s⁴) counts
 as s·2τ_c/dt a sample (τ_c its correlation time, cross-validated), so translation, taps and
 vibration teach the scale slowly (s holds the white noise too: a faster rate learns more
-slowly). m stays within 3·σ_s and is a constant of the sensor (P_m only shrinks; a live
-change of σ_s or τ_c learns it anew). J leaves out the bias loop's answer to m, and m and b
-have no cross-covariance; at a steady rate a bias and a scale read alike, so before the
-first rest, while the bias is learned from motion, m waits T_b (bias_follow_time). A
-clipped sample resets J and teaches nothing while P_c is
-spent, and a clipping level found from the data restores m and P_m to what they were before
-the readings that revealed it. What it learns is the gyro's scale against the
+slowly). m stays within 3·σ_s (and ±50 %) and is a constant of the sensor (P_m only
+shrinks; a live change of σ_s or τ_c learns it anew). J leaves out the bias loop's answer
+to m, and m and b have no cross-covariance; at a steady rate a bias and a scale read alike,
+so before the first rest, while the bias is learned from motion, m waits T_b
+(bias_follow_time; with T_b = 0, for a rest). A clipped sample resets J and teaches
+nothing, the angle P_c a clip left unknown counts as noise in m's update, and a clipping
+level found from the data restores m and P_m to what they were before the readings that
+revealed it. What it learns is the gyro's scale against the
 accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
 +2.5 % on pitch_slow (1.33° → 0.85°) but −0.84 % on roll_slow, where the accelerometer's own
 angle reads 2 % short of the encoder (0.63° → 0.90°).
@@ -215,6 +216,7 @@ def initial_state(p: KalmanParams) -> np.ndarray:
     x[kernel.B] = x[kernel.REST_BIAS] = p.gyro_bias
     x[kernel.BIAS_VAR] = p.gyro_bias_sigma ** 2
     x[kernel.SCALE_VAR] = p.gyro_scale_error ** 2
+    x[kernel.SCALE_SAVED + 1:kernel.SCALE_SAVED + 6:2] = p.gyro_scale_error ** 2
     return x
 
 
@@ -256,9 +258,13 @@ class TiltKalman(_TiltEstimator):
             self._state[kernel.CENTER] = 0.0
             if (old.gyro_scale_error, old.scale_correlation_time) != (
                     value.gyro_scale_error, value.scale_correlation_time):
-                # the scale is learned anew under the new prior (or not at all)
-                self._state[kernel.SCALE] = 0.0
-                self._state[kernel.SCALE_VAR] = value.gyro_scale_error ** 2
+                # the scale is learned anew under the new prior (or not at all), and a clip
+                # found later restores that start, not the old scale
+                start = (0.0, value.gyro_scale_error ** 2)   # m, P_m
+                self._state[kernel.SCALE], self._state[kernel.SCALE_VAR] = start
+                for axis in range(3):
+                    saved = kernel.SCALE_SAVED + 2 * axis
+                    self._state[saved], self._state[saved + 1] = start
 
     def reset(self) -> None:
         """Restart: forget the up direction and the learned bias."""

@@ -71,8 +71,11 @@ CLIP_RUN = 3
 MIN_FULL_SCALE = 2.18   # rad/s = 125 °/s
 # The learned scale m stays within 3 σ_s (the gyro's tolerance and the accelerometer's,
 # which m is measured against, together): a run of readings it mistakes for a scale error
-# (a clip too short to be recognised) cannot turn the gyro further than that
+# (a clip too short to be recognised) cannot turn the gyro further than that; and never
+# beyond ±50 %, however wide σ_s (a gyro that reads half or 1.5 times the rate, or the
+# wrong way, is misconfigured: 1 + m stays positive)
 SCALE_BOUND = 3.0
+MAX_SCALE = 0.5
 
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
@@ -352,16 +355,17 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     tau = c[SCALE_CORRELATION]
     jj = jux * jux + juy * juy + juz * juz
     # before the first rest the bias is learned from motion, over T_b: m waits that long (at
-    # a steady rate a bias and a scale error read alike)
-    settled = x[REST_COUNT] > 0.0 or clock >= c[FOLLOW_TIME]
-    if ok and tau > 0.0 and not saturated and clip_var == 0.0 and jj > 0.0 and settled:
+    # a steady rate a bias and a scale error read alike); with T_b = 0, for a rest
+    settled = x[REST_COUNT] > 0.0 or 0.0 < c[FOLLOW_TIME] <= clock
+    if ok and tau > 0.0 and not saturated and jj > 0.0 and settled:
         # per-sample variance (in g²) of a/g: the white noise N_a²/dt, and the power s of
-        # | |a| − g | (its white part too) counted as a disturbance correlated over τ_c
-        noise = (c[ACCEL_NOISE] * c[ACCEL_NOISE] + 2.0 * tau * power) / (dt * g * g)
+        # | |a| − g | (its white part too) counted as a disturbance correlated over τ_c,
+        # and the angle a clip left unknown (P_c, rad²: for a unit vector, g²)
+        noise = (c[ACCEL_NOISE] * c[ACCEL_NOISE] + 2.0 * tau * power) / (dt * g * g) + clip_var
         scale_var = x[SCALE_VAR]
         expected = noise + scale_var * jj   # the variance of the innovation along J
         change = scale_var * (jux * (mx - ux) + juy * (my - uy) + juz * (mz - uz)) / expected
-        bound = SCALE_BOUND * c[SCALE_ERROR]
+        bound = min(SCALE_BOUND * c[SCALE_ERROR], MAX_SCALE)
         change = min(max(x[SCALE] + change, -bound), bound) - x[SCALE]
         x[SCALE] += change
         x[SCALE_VAR] = scale_var * noise / expected
@@ -391,6 +395,8 @@ def _clipped(x, axis: int, value: float) -> bool:
         x[PEAK_RUN + axis] = 1.0
         x[SCALE_SAVED + 2 * axis], x[SCALE_SAVED + 2 * axis + 1] = x[SCALE], x[SCALE_VAR]
     elif value == peak:
+        if x[PEAK_RUN + axis] == 0.0:   # a new run at the old peak: snapshot again
+            x[SCALE_SAVED + 2 * axis], x[SCALE_SAVED + 2 * axis + 1] = x[SCALE], x[SCALE_VAR]
         x[PEAK_RUN + axis] += 1.0
         if x[PEAK_RUN + axis] >= CLIP_RUN and peak >= MIN_FULL_SCALE:
             x[CLIP_LEVEL + axis] = peak
