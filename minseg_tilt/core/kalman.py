@@ -215,9 +215,16 @@ def initial_state(p: KalmanParams) -> np.ndarray:
     x = np.zeros(kernel.STATE_SIZE)
     x[kernel.B] = x[kernel.REST_BIAS] = p.gyro_bias
     x[kernel.BIAS_VAR] = p.gyro_bias_sigma ** 2
-    x[kernel.SCALE_VAR] = p.gyro_scale_error ** 2
-    x[kernel.SCALE_SAVED + 1:kernel.SCALE_SAVED + 6:2] = p.gyro_scale_error ** 2
+    start_scale(x, p.gyro_scale_error)
     return x
+
+
+def start_scale(x, scale_error: float) -> None:
+    """Set m = 0 and P_m = σ_s² (σ_s = scale_error) in state x, and in its clip snapshots."""
+    for index in (kernel.SCALE, *range(kernel.SCALE_SAVED, kernel.SCALE_SAVED + 6, 2)):
+        x[index] = 0.0
+    for index in (kernel.SCALE_VAR, *range(kernel.SCALE_SAVED + 1, kernel.SCALE_SAVED + 6, 2)):
+        x[index] = scale_error ** 2
 
 
 def warm_up() -> None:
@@ -260,11 +267,7 @@ class TiltKalman(_TiltEstimator):
                     value.gyro_scale_error, value.scale_correlation_time):
                 # the scale is learned anew under the new prior (or not at all), and a clip
                 # found later restores that start, not the old scale
-                start = (0.0, value.gyro_scale_error ** 2)   # m, P_m
-                self._state[kernel.SCALE], self._state[kernel.SCALE_VAR] = start
-                for axis in range(3):
-                    saved = kernel.SCALE_SAVED + 2 * axis
-                    self._state[saved], self._state[saved + 1] = start
+                start_scale(self._state, value.gyro_scale_error)
 
     def reset(self) -> None:
         """Restart: forget the up direction and the learned bias."""
