@@ -44,8 +44,8 @@ KALMAN_SPECS = (
          'the gyro and accelerometer low pass (VQF: 0.5 s)', 's',
          KALMAN_RANGES['rest_filter_time']),
     Spec('bias_follow_time', _DEFAULTS.bias_follow_time, 'Before the first rest, the rest '
-         'bias that turns the pre-filter follows the learned bias with this time constant '
-         '(a sensor that never rests); 0 = only rests set it', 's',
+         'bias that turns the pre-filter follows the learned tilt-axis (x) bias with this time '
+         'constant (a sensor that never rests); 0 = only rests set it', 's',
          KALMAN_RANGES['bias_follow_time']),
     Spec('accel_disturbance_time', _DEFAULTS.accel_disturbance_time, 'Correlation time of '
          'the acceleration not explained by gravity: the larger, the more the accelerometer '

@@ -110,6 +110,28 @@ def test_without_a_rest_the_bias_is_learned_from_motion_and_the_prefilter_follow
     assert errors[KalmanParams().bias_follow_time] < 0.2 * lag
 
 
+def test_a_sensor_that_never_rests_stays_stable_through_twenty_minutes_of_sweeps():
+    # the Song trials' motion: ±90° triangle sweeps about x at 50 °/s, no rest. A pre-filter
+    # that turned with the learned y and z biases too made their loop unstable: b_z ran off
+    # (on the simulated sweep 0.29° RMS in the first five minutes, 4.4° in the last five)
+    rate, amp, fs = math.radians(50.0), math.radians(90.0), 100.0
+    t = np.arange(int(20 * 60 * fs)) / fs
+    phase = (t % (4 * amp / rate)) * rate / (4 * amp)
+    angle = amp * np.where(phase < 0.5, 4 * phase - 1, 3 - 4 * phase)
+    rng = np.random.default_rng(1)
+    gyro = np.c_[np.gradient(angle, t), np.zeros((len(t), 2))] + rng.normal(0, 0.005, (len(t), 3))
+    accel = G * np.c_[np.zeros_like(t), np.sin(angle), np.cos(angle)]
+    accel += rng.normal(0, 0.05, accel.shape)
+    estimate, bias = TiltKalman.batch_states(t, gyro, accel, KalmanParams(gyro_full_scale=0.0))
+    error = np.angle(np.exp(1j * (estimate - angle)))
+    quarter = len(t) // 4
+
+    def rms(values):
+        return np.sqrt(np.mean(values ** 2))
+    assert rms(error[-quarter:]) < 1.2 * rms(error[quarter:2 * quarter])
+    assert np.max(np.abs(bias[-quarter:, 1:])) < math.radians(0.5)
+
+
 def test_a_gyro_scale_error_is_learned_from_the_accelerometer_while_the_sensor_tilts():
     t, gyro, accel, angle = swinging_with_scale_error(rest_s=5.0, swing_s=120.0, scale=1.02)
     learning = TiltKalman(KalmanParams(gyro_full_scale=0.0))

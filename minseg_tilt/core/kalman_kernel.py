@@ -94,7 +94,7 @@ ACCEL_BIAS_Y = 12     # m/s²
 ACCEL_BIAS_Z = 13     # m/s²
 SCALE_ERROR = 14      # σ_s: the gyro's scale-factor and cross-axis error (fraction)
 CLIP_DETECTION = 15   # 1 = find the clipping level from the data when SATURATION is 0
-FOLLOW_TIME = 16      # s: before any rest, b_r follows the learned bias with it (0 = never)
+FOLLOW_TIME = 16      # s: before any rest, b_r,x follows the learned b_x with it (0 = never)
 SCALE_CORRELATION = 17   # τ_c, s: the disturbance's correlation time in m's update; 0 = off
 COEFFICIENT_SIZE = 18
 
@@ -237,12 +237,14 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     rby = (1.0 - rest_gain) * x[REST_BIAS + 1] + rest_gain * lgy
     rbz = (1.0 - rest_gain) * x[REST_BIAS + 2] + rest_gain * lgz
     if ok and x[REST_COUNT] == 0.0 and c[FOLLOW_TIME] > 0.0:
-        # never at rest: b_r follows the learned bias slowly, so that the pre-filter does
-        # not lag the up direction by T_f·b forever (the Song trials never rest)
+        # never at rest: b_r,x follows the learned x bias slowly, so that the pre-filter
+        # does not lag the tilt by T_f·b_x forever (the Song trials never rest). Only x:
+        # a y or z bias turns u out of the tilt plane, which the tilt feels only to second
+        # order, and a pre-filter that turns with the learned y and z biases closes their
+        # loop through it: on a 20 min sweep about x they ran off (Song roll_slow: b_z
+        # 27 °/s, 9° RMS in its last minutes)
         k_b = dt / (c[FOLLOW_TIME] + dt)
         rbx += k_b * (x[B] - rbx)
-        rby += k_b * (x[B + 1] - rby)
-        rbz += k_b * (x[B + 2] - rbz)
     x[REST_BIAS], x[REST_BIAS + 1], x[REST_BIAS + 2] = rbx, rby, rbz
 
     saturation = c[SATURATION]
