@@ -1,0 +1,124 @@
+"""
+Validation recordings from the public sources of ../shared/data, in its CSV format.
+
+The shared folder holds 17 recordings of two public datasets; the rest of those datasets is
+what a default tuned to the 17 has not seen. This script turns their published MATLAB files
+into recordings that ``./run bench accuracy --data DIR`` reads, with the conventions of
+shared/data/README.md:
+
+* **BROAD** (github.com/dlaidig/broad, ``data_mat/<trial>.mat``, CC BY 4.0; D. Laidig,
+  M. Caruso, A. Cereatti, T. Seel, Data 6(7):72, 2021): gyro and accelerometer as
+  recorded, truth_roll = atan2(u_y, u_z) and truth_pitch = asin(−u_x) of the up direction u
+  in the IMU frame from the optical quaternion (IMU to ENU), the quaternion and the
+  ``movement`` mask; the whole trial. Reproduces the shared BROAD files to their print
+  precision.
+* **Song** (github.com/ssong47/compute_relative_angle_between_two_IMUs,
+  ``MatlabCode/Data/raw_<axis>_<speed>.mat``, MIT; S. Y. Song, Y. Pei,
+  E. T. Hsiao-Wecksler, IEEE Sensors Journal, 2022): the IMU on the shaft (IMU 2), rows whose
+  time does not advance dropped, deg/s and g in SI units, the axes turned so that the tilt
+  axis is x (roll trials: diag(1, −1, −1); pitch trials: x = y, y = −x), the encoder angle
+  plus the one mounting constant that makes it agree with atan2(a_y, a_z) on average over
+  the window written; from ``--start`` seconds on (the shared files are the first 300 s).
+
+Usage: ``.venv/bin/python bench/validation_set.py broad|song FILE.mat... --out DIR
+[--start S]``; paths are relative to the directory it is typed in.
+"""
+
+import argparse
+from pathlib import Path
+import sys
+
+import numpy as np
+import scipy.io
+
+STANDARD_GRAVITY = 9.80665   # m/s², the Song logger's g
+SONG_AXES = {   # raw IMU axes → the CSV's, tilt axis x
+    'roll': np.diag([1.0, -1.0, -1.0]),
+    'pitch': np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+}
+COLUMNS = ['t_s', 'gx_rad_s', 'gy_rad_s', 'gz_rad_s', 'ax_m_s2', 'ay_m_s2', 'az_m_s2',
+           'truth_roll_rad']
+BROAD_COLUMNS = COLUMNS + ['truth_pitch_rad', 'truth_qw', 'truth_qx', 'truth_qy', 'truth_qz',
+                           'movement']
+
+
+def wrap(angle: np.ndarray) -> np.ndarray:
+    """Return angle (rad) wrapped to [−π, π]."""
+    return np.arctan2(np.sin(angle), np.cos(angle))
+
+
+def broad_table(mat: dict) -> np.ndarray:
+    """Return the rows of BROAD_COLUMNS for one BROAD trial (its loaded .mat)."""
+    w, x, y, z = np.asarray(mat['opt_quat'], dtype=float).T
+    # u = R(q)ᵀ·e_z, the ENU up direction in the IMU frame
+    ux, uy, uz = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    rate = float(np.ravel(mat['sampling_rate'])[0])
+    t = np.arange(len(w)) / rate
+    return np.column_stack([t, mat['imu_gyr'], mat['imu_acc'], np.arctan2(uy, uz),
+                            np.arcsin(np.clip(-ux, -1.0, 1.0)), w, x, y, z,
+                            np.ravel(mat['movement']).astype(float)])
+
+
+def song_table(mat: dict, axis: str, start: float) -> np.ndarray:
+    """Return the rows of COLUMNS for one Song trial from start (s) on; axis roll or pitch."""
+    def column(name):
+        return np.ravel(mat[name]).astype(float)
+    time = column('all_time')   # s
+    advancing = np.r_[True, np.diff(time) > 0]
+    turn = SONG_AXES[axis]
+    gyro = np.radians(np.column_stack([column(f'all_gyro_2_{k}') for k in 'xyz'])) @ turn.T
+    accel = STANDARD_GRAVITY * np.column_stack(
+        [column(f'all_accel_2_{k}') for k in 'xyz']) @ turn.T
+    encoder = np.radians(column('all_encoder'))
+    t = np.round(time - time[0], 3)
+    keep = advancing & (t >= start)
+    if not keep.any():
+        raise ValueError(f'no sample from {start:g} s on (the trial lasts {t[-1]:.1f} s)')
+    gyro, accel, encoder, t = gyro[keep], accel[keep], encoder[keep], t[keep]
+    mounting = np.mean(wrap(np.arctan2(accel[:, 1], accel[:, 2]) - encoder))
+    return np.column_stack([t - t[0], gyro, accel, encoder + mounting])
+
+
+def song_axis(path: Path) -> str:
+    """Return 'roll' or 'pitch' from a Song file name raw_<axis>_<speed>.mat."""
+    for axis in SONG_AXES:
+        if path.stem.startswith(f'raw_{axis}_'):
+            return axis
+    raise ValueError(f'{path}: not a Song tilt trial (raw_roll_*.mat or raw_pitch_*.mat)')
+
+
+def write_csv(path: Path, header: list[str], rows: np.ndarray) -> None:
+    """Write rows under a header line (full float precision)."""
+    np.savetxt(path, rows, delimiter=',', header=','.join(header), comments='', fmt='%.10g')
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('dataset', choices=('broad', 'song'))
+    parser.add_argument('files', type=Path, nargs='+', help='the .mat files of the dataset')
+    parser.add_argument('--out', type=Path, required=True, help='folder for the CSVs')
+    parser.add_argument('--start', type=float, default=0.0,
+                        help='Song: first second of each trial written (default 0)')
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for number, path in enumerate(args.files, 1):
+        try:
+            mat = scipy.io.loadmat(path)
+            if args.dataset == 'broad':
+                header, rows, name = BROAD_COLUMNS, broad_table(mat), path.stem
+            else:
+                header, rows = COLUMNS, song_table(mat, song_axis(path), args.start)
+                name = path.stem.removeprefix('raw_') + (
+                    f'_from{args.start:g}s' if args.start else '')
+        except (OSError, ValueError, KeyError) as error:
+            print(f'validation_set: {path}: {error}', file=sys.stderr)
+            return 1
+        target = args.out / f'{name}.csv'
+        write_csv(target, header, rows)
+        print(f'  [{number}/{len(args.files)}] {target}: {len(rows)} samples, '
+              f'{rows[-1, 0]:.1f} s', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

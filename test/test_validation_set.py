@@ -1,0 +1,91 @@
+"""bench/validation_set.py turns the public datasets' MATLAB files into readable recordings."""
+
+import math
+from pathlib import Path
+import sys
+
+BENCH = Path(__file__).resolve().parents[1] / 'bench'
+sys.path.insert(0, str(BENCH))
+
+from minseg_tilt.core.recordings import load_recording  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import scipy.io  # noqa: E402
+import validation_set  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data'
+
+
+def roll_quaternion(roll: np.ndarray, pitch: float) -> np.ndarray:
+    """Return w, x, y, z of R = R_y(pitch)·R_x(roll) (IMU to ENU), one row per angle."""
+    cr, sr, cp, sp = np.cos(roll / 2), np.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+    return np.column_stack([cp * cr, cp * sr, sp * cr, -sp * sr])
+
+
+def test_a_broad_trial_gets_the_roll_and_pitch_of_its_optical_quaternion(tmp_path):
+    roll = np.linspace(-0.5, 0.5, 40)
+    n = len(roll)
+    mat = {'imu_gyr': np.zeros((n, 3)), 'imu_acc': np.tile([0.0, 0.0, 9.81], (n, 1)),
+           'opt_quat': roll_quaternion(roll, 0.2), 'sampling_rate': np.array([[200.0]]),
+           'movement': np.ones((n, 1), dtype=np.uint8)}
+    scipy.io.savemat(tmp_path / '99_trial.mat', mat)
+    assert validation_set.main(['broad', str(tmp_path / '99_trial.mat'),
+                                '--out', str(tmp_path / 'out')]) == 0
+    rec = load_recording(tmp_path / 'out' / '99_trial.csv')
+    np.testing.assert_allclose(rec.truth, roll, atol=1e-9)
+    np.testing.assert_allclose(rec.columns['truth_pitch_rad'], 0.2, atol=1e-9)
+    np.testing.assert_allclose(rec.t[:2], [0.0, 0.005])
+
+
+def song_mat(path: Path, encoder_deg: np.ndarray, mounting_deg: float) -> None:
+    """Write a Song-like raw file: a roll sweep seen by IMU 2 in its raw axes, in g and deg/s."""
+    n = len(encoder_deg)
+    tilt = np.radians(encoder_deg + mounting_deg)
+    time = 12.0 + 0.01 * np.arange(n)
+    time[5] = time[4]   # a repeated row, as the logger wrote them
+    columns = {'all_time': time, 'all_encoder': encoder_deg,
+               'all_gyro_2_x': np.gradient(encoder_deg, 0.01), 'all_gyro_2_y': np.zeros(n),
+               'all_gyro_2_z': np.zeros(n), 'all_accel_2_x': np.zeros(n),
+               # raw y and z point the other way: the roll trials' axes are diag(1, −1, −1)
+               'all_accel_2_y': -np.sin(tilt), 'all_accel_2_z': -np.cos(tilt)}
+    scipy.io.savemat(path, {k: v[:, None] for k, v in columns.items()})
+
+
+def test_a_song_trial_is_turned_to_tilt_about_x_and_its_encoder_mounted_on_the_accelerometer(
+        tmp_path):
+    encoder = np.linspace(-60.0, 80.0, 1000)
+    song_mat(tmp_path / 'raw_roll_slow.mat', encoder, mounting_deg=-30.0)
+    assert validation_set.main(['song', str(tmp_path / 'raw_roll_slow.mat'), '--start', '2',
+                                '--out', str(tmp_path / 'out')]) == 0
+    rec = load_recording(tmp_path / 'out' / 'roll_slow_from2s.csv')
+    assert rec.t[0] == 0.0 and len(rec) == 800       # from 2 s on; the repeated row is before
+    np.testing.assert_allclose(rec.truth, np.arctan2(rec.accel[:, 1], rec.accel[:, 2]),
+                               atol=1e-9)
+    np.testing.assert_allclose(rec.gyro[:, 0], np.radians(np.gradient(encoder, 0.01))[200:],
+                               rtol=1e-9)
+
+
+def test_a_repeated_song_row_is_dropped(tmp_path):
+    song_mat(tmp_path / 'raw_pitch_slow.mat', np.linspace(0.0, 10.0, 20), mounting_deg=0.0)
+    assert validation_set.main(['song', str(tmp_path / 'raw_pitch_slow.mat'),
+                                '--out', str(tmp_path)]) == 0
+    assert len(load_recording(tmp_path / 'pitch_slow.csv')) == 19
+
+
+def test_a_file_that_is_no_tilt_trial_is_refused_in_one_line(tmp_path, capsys):
+    song_mat(tmp_path / 'raw_yaw_slow.mat', np.linspace(0.0, 10.0, 20), mounting_deg=0.0)
+    assert validation_set.main(['song', str(tmp_path / 'raw_yaw_slow.mat'),
+                                '--out', str(tmp_path)]) == 1
+    assert 'not a Song tilt trial' in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not (DATA / 'broad').is_dir(), reason=f'{DATA} is not here')
+def test_the_broad_conversion_reproduces_the_shared_file_it_came_from(tmp_path):
+    shared = load_recording(DATA / 'broad' / '10_undisturbed_slow_translation_A.csv')
+    q = np.column_stack([shared.columns[f'truth_q{k}'] for k in 'wxyz'])
+    mat = {'imu_gyr': shared.gyro, 'imu_acc': shared.accel, 'opt_quat': q,
+           'sampling_rate': np.array([[285.714]]),
+           'movement': shared.columns['movement'][:, None]}
+    table = validation_set.broad_table(mat)
+    finite = np.isfinite(shared.truth)
+    np.testing.assert_allclose(table[finite, 7], shared.truth[finite], atol=1e-6)
