@@ -365,6 +365,24 @@ def test_after_a_clipped_turn_the_accelerometer_is_trusted_until_the_angle_is_ba
     assert rms_after(t, known, angle, 1.3, 3.0) < 0.2 * rms_after(t, ignored, angle, 1.3, 3.0)
 
 
+def test_the_turn_a_gap_left_unread_is_worked_off_by_the_accelerometer():
+    # at rest for 3 s, then four samples are lost and the turn at 2 rad/s starts halfway
+    # through the gap: the rate read after it, integrated over the whole 50 ms step, turns
+    # the filter by 0.1 rad where the sensor turned 0.05
+    rate, turn = 100.0, 2.0
+    t = np.r_[np.arange(300), np.arange(305, 500)] / rate
+    start = 3.025
+    true_rate = np.where((t > start) & (t < start + 0.5), turn, 0.0)
+    angle = turn * np.clip(t - start, 0.0, 0.5)
+    gyro = np.column_stack([true_rate, np.zeros(len(t)), np.zeros(len(t))])
+    accel = np.column_stack([np.zeros(len(t)), G * np.sin(angle), G * np.cos(angle)])
+    estimate = TiltKalman.batch(t, gyro, accel, KalmanParams(scale_correlation_time=0.0))
+    jump = turn * (0.05 - 0.025)
+    # the rate changed by 2 rad/s across a step 40 ms longer than usual: an angle of up to
+    # 2·0.04/2 rad is not known, and the accelerometer is trusted until it is worked off
+    assert rms_after(t, estimate, angle, start + 0.7, 5.0) < 0.2 * jump
+
+
 def test_a_clipped_turn_teaches_no_gyro_scale():
     # the turn at 3 s, once a rest has measured the bias (before it m would not learn)
     t, gyro, accel, _ = clipped_turn(n=900, start=3.0)

@@ -40,7 +40,7 @@ STEADY_ANGLE = 31   # steady-state g₁, undisturbed and unsaturated
 STEADY_BIAS = 32    # steady-state g₂
 STEADY_REF = 33     # steady-state k_ref
 BIAS_VAR = 34       # P_b, rad²/s²: the variance of the bias as measured at rest, aged
-CLIP_VAR = 35       # P_c, rad²: the angle not known since the gyro clipped
+CLIP_VAR = 35       # P_c, rad²: the angle not known since the gyro clipped or samples were lost
 PEAK = 36           # (3) rad/s, the largest |ω| seen on each axis
 PEAK_RUN = 39       # (3) how many samples in a row read exactly that largest |ω|
 CLIP_LEVEL = 42     # (3) rad/s, the clipping level found on each axis (0 = none yet)
@@ -58,7 +58,9 @@ SCALE_VAR = 70      # P_m: what is not known of m (its variance)
 # (3 × 2) per axis, m and P_m before that axis's last new peak |ω|: a clip found there
 # undoes what its first readings, taken as read, taught m
 SCALE_SAVED = 71
-STATE_SIZE = 77
+LAST_RATE = 77      # (3) rad/s, the rate read at the previous sample
+NOMINAL_STEP = 80   # s, the stream's usual step: the shortest lately (0 = none yet)
+STATE_SIZE = 81
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
@@ -76,6 +78,12 @@ MIN_FULL_SCALE = 2.18   # rad/s = 125 °/s
 # wrong way, is misconfigured: 1 + m stays positive)
 SCALE_BOUND = 3.0
 MAX_SCALE = 0.5
+
+# A step longer than the stream's usual one lost samples. The usual step follows a shorter
+# one at once and a longer one by this fraction a sample (about a thousand samples to take
+# a lasting change of rate, while a lost sample here and there moves it by 0.1 % of its
+# excess)
+NOMINAL_STEP_RISE = 1e-3
 
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
@@ -280,6 +288,21 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     clip_var = x[CLIP_VAR]
     if saturated:
         clip_var += (level * dt) ** 2
+    # a step that lost samples integrates the rate read at its end over the whole of it:
+    # over the part not sampled, Δ = dt − dt_n, a rate that changed by Δω across the step
+    # errs by up to |Δω|·Δ/2 (linear in between); that angle is not known either
+    # (the Song logger's 15–44 ms gaps in 150–450 °/s sweeps)
+    if ok:
+        nominal = x[NOMINAL_STEP]
+        if nominal == 0.0 or dt < nominal:
+            nominal = dt
+        else:
+            nominal += NOMINAL_STEP_RISE * (dt - nominal)
+        x[NOMINAL_STEP] = nominal
+        change = ((gx - x[LAST_RATE]) ** 2 + (gy - x[LAST_RATE + 1]) ** 2
+                  + (gz - x[LAST_RATE + 2]) ** 2)
+        clip_var += 0.25 * change * (dt - nominal) ** 2
+    x[LAST_RATE], x[LAST_RATE + 1], x[LAST_RATE + 2] = gx, gy, gz
     clip_gain = 0.0
     if clip_var > 0.0:
         accel_var = (c[ACCEL_NOISE] * c[ACCEL_NOISE] / max(dt, 1e-9) + power) / (g * g)

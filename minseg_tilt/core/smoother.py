@@ -25,6 +25,7 @@ own filter:
    module used before, gives Re H: zero phase too, but only the roll-off of one pass.)
    A gap restarts it. A clipped gyro rate (Task 7) is integrated as read, and the angle it
    may have missed raises the path's gains as the causal filter's clip uncertainty does;
+   so does the turn a step that lost samples left unread (:func:`_unread_turn`);
 3. **inside a run of clipped samples** neither direction knows the rotation: there the
    smoothed angle is the Brownian bridge between the smoothed angles at the run's two ends
    of the rate the gyro did not read (a random walk): the read rate's turn plus the linear
@@ -291,7 +292,7 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     power = _window_mean(excess, np.ones(len(kept)),
                          max(1, int(round(0.5 * p.disturbance_window / float(np.median(dt))))))
     accel_var = (p.accel_noise_density ** 2 / dt + power) / p.gravity ** 2
-    missed = np.where(clipped_f, (p.gyro_full_scale * dt) ** 2, 0.0)
+    missed = np.where(clipped_f, (p.gyro_full_scale * dt) ** 2, 0.0) + _unread_turn(rate, dt)
     tilt_kept = zero_phase_tilt(rate - bias, a - offsets, dt, seed, p, missed, accel_var)
     _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, (rate - bias)[:, 0], dt,
             p)
@@ -433,8 +434,9 @@ def zero_phase_tilt(rate: np.ndarray, accel: np.ndarray, dt: np.ndarray, restart
     that step is not integrated (a seed, a gap: nothing is known across it). A clipped rate
     (Task 7) is integrated as read, as the causal filter does: ``missed`` (N,) rad² is the
     variance of the angle the step into each sample may have missed ((F·dt)² where the gyro
-    clipped, else 0), ``accel_var`` (N,) rad² the variance of the accelerometer's direction
-    at each sample, noise and disturbance; while missed angle is left (P_c, a Kalman update
+    clipped, plus what lost samples left unread, :func:`_unread_turn`), ``accel_var`` (N,)
+    rad² the variance of the accelerometer's direction at each sample, noise and
+    disturbance; while missed angle is left (P_c, a Kalman update
     per sample) the pre-filter and the loop take at least the gain P_c/(P_c + accel_var),
     the causal filter's clip uncertainty, in each direction.
 
@@ -544,6 +546,19 @@ def _path(rate, signal, dt, restart, missed, accel_var, k1, k2, lowpass_time, ba
             y[j] = predicted + g1 * error
             z[j] += g2 * error
             out_y[i, j], out_z[i, j] = y[j], direction * z[j]
+
+
+def _unread_turn(rate: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """
+    Return the variance (rad²) of the turn each step's lost samples left unread.
+
+    The causal filter's rule: a rate (N, 3) rad/s that changed by Δω across a step dt (N,) s
+    longer than the usual one dt_n errs by up to |Δω|·(dt − dt_n)/2; offline, dt_n is the
+    median step.
+    """
+    change = np.zeros(len(dt))
+    change[1:] = np.sum(np.diff(rate, axis=0) ** 2, axis=1)
+    return 0.25 * change * np.maximum(dt - np.median(dt), 0.0) ** 2
 
 
 def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams:
