@@ -28,10 +28,14 @@ import argparse
 from pathlib import Path
 import sys
 
-import numpy as np
-import scipy.io
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
 
-STANDARD_GRAVITY = 9.80665   # m/s², the Song logger's g
+from minseg_tilt.core.scaling import STANDARD_GRAVITY  # noqa: E402
+import numpy as np  # noqa: E402
+import scipy.io  # noqa: E402
+from scipy.io.matlab import MatReadError  # noqa: E402
+
 SONG_AXES = {   # raw IMU axes → the CSV's, tilt axis x
     'roll': np.diag([1.0, -1.0, -1.0]),
     'pitch': np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
@@ -42,14 +46,17 @@ BROAD_COLUMNS = COLUMNS + ['truth_pitch_rad', 'truth_qw', 'truth_qx', 'truth_qy'
                            'movement']
 
 
-def wrap(angle: np.ndarray) -> np.ndarray:
-    """Return angle (rad) wrapped to [−π, π]."""
-    return np.arctan2(np.sin(angle), np.cos(angle))
-
-
 def broad_table(mat: dict) -> np.ndarray:
-    """Return the rows of BROAD_COLUMNS for one BROAD trial (its loaded .mat)."""
-    w, x, y, z = np.asarray(mat['opt_quat'], dtype=float).T
+    """
+    Return the rows of BROAD_COLUMNS for one BROAD trial (its loaded .mat).
+
+    The trial's variables: imu_gyr (N, 3) rad/s, imu_acc (N, 3) m/s², opt_quat (N, 4) the
+    IMU-to-ENU quaternion (w first), sampling_rate Hz, movement (N,) 0 or 1. The rows: t s
+    from 0, the sensor columns as recorded, roll and pitch rad, the quaternion with w ≥ 0.
+    """
+    quat = np.asarray(mat['opt_quat'], dtype=float)
+    quat = np.where(quat[:, :1] < 0.0, -quat, quat)   # q and −q are one rotation
+    w, x, y, z = quat.T
     # u = R(q)ᵀ·e_z, the ENU up direction in the IMU frame
     ux, uy, uz = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
     rate = float(np.ravel(mat['sampling_rate'])[0])
@@ -75,7 +82,7 @@ def song_table(mat: dict, axis: str, start: float) -> np.ndarray:
     if not keep.any():
         raise ValueError(f'no sample from {start:g} s on (the trial lasts {t[-1]:.1f} s)')
     gyro, accel, encoder, t = gyro[keep], accel[keep], encoder[keep], t[keep]
-    mounting = np.mean(wrap(np.arctan2(accel[:, 1], accel[:, 2]) - encoder))
+    mounting = np.angle(np.mean(np.exp(1j * (np.arctan2(accel[:, 1], accel[:, 2]) - encoder))))
     return np.column_stack([t - t[0], gyro, accel, encoder + mounting])
 
 
@@ -84,15 +91,43 @@ def song_axis(path: Path) -> str:
     for axis in SONG_AXES:
         if path.stem.startswith(f'raw_{axis}_'):
             return axis
-    raise ValueError(f'{path}: not a Song tilt trial (raw_roll_*.mat or raw_pitch_*.mat)')
+    raise ValueError('not a Song tilt trial (raw_roll_*.mat or raw_pitch_*.mat)')
+
+
+def load(path: Path) -> dict:
+    """Return the variables of a MATLAB file; ValueError says why it cannot be read."""
+    try:
+        return scipy.io.loadmat(str(path))
+    except (OSError, MatReadError, NotImplementedError) as error:
+        raise ValueError(f'cannot read it as a MATLAB file: {error}') from None
+
+
+def convert(dataset: str, path: Path, start: float) -> tuple[str, list[str], np.ndarray]:
+    """Return the recording's name, header and rows from a dataset's .mat file."""
+    axis = song_axis(path) if dataset == 'song' else None
+    mat = load(path)
+    try:
+        if axis is None:
+            name, header, rows = path.stem, BROAD_COLUMNS, broad_table(mat)
+        else:
+            name = path.stem.removeprefix('raw_') + (f'_from{start:g}s' if start else '')
+            header, rows = COLUMNS, song_table(mat, axis, start)
+    except KeyError as error:
+        raise ValueError(f'no variable {error} (not a {dataset} trial?)') from None
+    except IndexError:
+        raise ValueError('it holds no samples') from None
+    if len(rows) == 0:
+        raise ValueError('it holds no samples')
+    return name, header, rows
 
 
 def write_csv(path: Path, header: list[str], rows: np.ndarray) -> None:
-    """Write rows under a header line (full float precision)."""
+    """Write rows under a header line (10 significant digits)."""
     np.savetxt(path, rows, delimiter=',', header=','.join(header), comments='', fmt='%.10g')
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Convert every file named on the command line; 1 and one line on the first failure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('dataset', choices=('broad', 'song'))
     parser.add_argument('files', type=Path, nargs='+', help='the .mat files of the dataset')
@@ -100,21 +135,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--start', type=float, default=0.0,
                         help='Song: first second of each trial written (default 0)')
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    if args.start and args.dataset != 'song':
+        parser.error('--start is for the Song trials (BROAD trials are written whole)')
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        print(f'validation_set: cannot make the folder {args.out}: {error}', file=sys.stderr)
+        return 1
     for number, path in enumerate(args.files, 1):
         try:
-            mat = scipy.io.loadmat(path)
-            if args.dataset == 'broad':
-                header, rows, name = BROAD_COLUMNS, broad_table(mat), path.stem
-            else:
-                header, rows = COLUMNS, song_table(mat, song_axis(path), args.start)
-                name = path.stem.removeprefix('raw_') + (
-                    f'_from{args.start:g}s' if args.start else '')
-        except (OSError, ValueError, KeyError) as error:
+            name, header, rows = convert(args.dataset, path, args.start)
+            target = args.out / f'{name}.csv'
+            write_csv(target, header, rows)
+        except (OSError, ValueError) as error:
             print(f'validation_set: {path}: {error}', file=sys.stderr)
             return 1
-        target = args.out / f'{name}.csv'
-        write_csv(target, header, rows)
         print(f'  [{number}/{len(args.files)}] {target}: {len(rows)} samples, '
               f'{rows[-1, 0]:.1f} s', flush=True)
     return 0

@@ -65,11 +65,42 @@ def test_a_song_trial_is_turned_to_tilt_about_x_and_its_encoder_mounted_on_the_a
                                rtol=1e-9)
 
 
-def test_a_repeated_song_row_is_dropped(tmp_path):
-    song_mat(tmp_path / 'raw_pitch_slow.mat', np.linspace(0.0, 10.0, 20), mounting_deg=0.0)
+def test_a_pitch_trial_takes_raw_y_as_x_and_drops_its_repeated_row(tmp_path):
+    encoder = np.linspace(0.0, 10.0, 20)
+    song_mat(tmp_path / 'raw_pitch_slow.mat', encoder, mounting_deg=0.0)
     assert validation_set.main(['song', str(tmp_path / 'raw_pitch_slow.mat'),
                                 '--out', str(tmp_path)]) == 0
-    assert len(load_recording(tmp_path / 'pitch_slow.csv')) == 19
+    rec = load_recording(tmp_path / 'pitch_slow.csv')
+    assert len(rec) == 19
+    raw_rate = np.radians(np.gradient(encoder, 0.01))
+    kept = np.r_[0:5, 6:20]
+    # x = raw y (0 here), y = −raw x, z = raw z
+    np.testing.assert_allclose(rec.gyro[:, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(rec.gyro[:, 1], -raw_rate[kept], rtol=1e-9)
+    np.testing.assert_allclose(rec.accel[:, 2], -9.80665 * np.cos(np.radians(encoder[kept])),
+                               rtol=1e-9)
+
+
+@pytest.mark.parametrize('problem, message', [
+    ('missing', 'cannot read it as a MATLAB file'),
+    ('not a mat file', 'cannot read it as a MATLAB file'),
+    ('no encoder', "no variable 'all_encoder'"),
+    ('start past the end', 'no sample from 60 s on'),
+])
+def test_a_file_it_cannot_convert_is_named_in_one_line(tmp_path, capsys, problem, message):
+    path = tmp_path / 'raw_roll_slow.mat'
+    if problem == 'not a mat file':
+        path.write_text('t_s,gx_rad_s\n0,0\n')
+    elif problem != 'missing':
+        song_mat(path, np.linspace(0.0, 10.0, 20), mounting_deg=0.0)
+    if problem == 'no encoder':
+        mat = {k: v for k, v in scipy.io.loadmat(path).items()
+               if not k.startswith('__') and k != 'all_encoder'}
+        scipy.io.savemat(path, mat)
+    start = ['--start', '60'] if problem == 'start past the end' else []
+    assert validation_set.main(['song', str(path), '--out', str(tmp_path / 'out'), *start]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and str(path) in err
 
 
 def test_a_file_that_is_no_tilt_trial_is_refused_in_one_line(tmp_path, capsys):
@@ -83,9 +114,10 @@ def test_a_file_that_is_no_tilt_trial_is_refused_in_one_line(tmp_path, capsys):
 def test_the_broad_conversion_reproduces_the_shared_file_it_came_from(tmp_path):
     shared = load_recording(DATA / 'broad' / '10_undisturbed_slow_translation_A.csv')
     q = np.column_stack([shared.columns[f'truth_q{k}'] for k in 'wxyz'])
+    q[::2] *= -1.0   # the sign a quaternion is stored with does not matter
     mat = {'imu_gyr': shared.gyro, 'imu_acc': shared.accel, 'opt_quat': q,
            'sampling_rate': np.array([[285.714]]),
            'movement': shared.columns['movement'][:, None]}
     table = validation_set.broad_table(mat)
-    finite = np.isfinite(shared.truth)
-    np.testing.assert_allclose(table[finite, 7], shared.truth[finite], atol=1e-6)
+    for i, name in enumerate(validation_set.BROAD_COLUMNS[1:], 1):
+        np.testing.assert_allclose(table[:, i], shared.columns[name], atol=1e-6, err_msg=name)

@@ -35,7 +35,12 @@ data only; the pre-filter turns with it rather than with the learned b because t
 would put the pre-filter's lag inside the bias loop, which the benchmark shows then rings
 (and compensating the lag with b instead makes it diverge). The price: a bias that neither
 the configuration nor a rest removes makes f lag the up direction by about T_f·(b × u), a
-tilt error of about T_f·b_x (rad) on a sensor that never rests.
+tilt error of about T_f·b_x (rad) on a sensor that never rests. So before the first rest
+b_r,x follows the learned b_x with the time constant T_b (bias_follow_time); b_r,y and
+b_r,z stay as they are until a rest: following them too closed their loop through the
+pre-filter, which ran off over 20 minutes of sweeps about x. (For motion about x a y or z
+bias turns u out of the tilt plane, which the tilt feels only to second order; with pitch
+it feels them to first order in sin(pitch).)
 
 ū is a reference up direction from a stage without the learned bias (the propagation A_r
 with a scalar Kalman gain, on â): it linearises the bias term. The bias component along ū
@@ -104,8 +109,8 @@ nothing, the angle P_c a clip left unknown counts as noise in m's update, and a 
 level found from the data restores m and P_m to what they were before the readings that
 revealed it. What it learns is the gyro's scale against the
 accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
-+2.5 % on pitch_slow (1.33° → 0.85°) but −0.84 % on roll_slow, where the accelerometer's own
-angle reads 2 % short of the encoder (0.63° → 0.90°).
++2.5 % on pitch_slow (1.39° → 0.87°) but −0.84 % on roll_slow, where the accelerometer's own
+angle reads 2 % short of the encoder (0.67° → 0.92°).
 """
 
 from collections.abc import Sequence

@@ -247,10 +247,11 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     if ok and x[REST_COUNT] == 0.0 and c[FOLLOW_TIME] > 0.0:
         # never at rest: b_r,x follows the learned x bias slowly, so that the pre-filter
         # does not lag the tilt by T_f·b_x forever (the Song trials never rest). Only x:
-        # a y or z bias turns u out of the tilt plane, which the tilt feels only to second
-        # order, and a pre-filter that turns with the learned y and z biases closes their
-        # loop through it: on a 20 min sweep about x they ran off (Song roll_slow: b_z
-        # 27 °/s, 9° RMS in its last minutes)
+        # for motion about x a y or z bias turns u out of the tilt plane, which the tilt
+        # feels only to second order (to first in sin(pitch) when pitched), and a
+        # pre-filter that turns with the learned y and z biases closes their loop through
+        # it: on a 20 min sweep about x they ran off (Song roll_slow: b_z 27 °/s, 9° RMS
+        # in its last minutes)
         k_b = dt / (c[FOLLOW_TIME] + dt)
         rbx += k_b * (x[B] - rbx)
     x[REST_BIAS], x[REST_BIAS + 1], x[REST_BIAS + 2] = rbx, rby, rbz
