@@ -324,8 +324,6 @@ def test_stray_publisher_samples_are_skipped_counted_and_leave_the_estimates_rig
     assert is_clean.sum() == 400
     t, gyro, accel = arrays(received)
     for node, (_, estimator, _), out in zip(nodes, ESTIMATORS, tilts):
-        angles = np.array([m.data for m in out])
-        assert np.all(np.isfinite(angles))
         skipped = node.estimator.skipped
         # The gyro integrator looks at no acceleration, so zero acceleration is fine for it.
         zero_accel = 0 if estimator is GyroIntegrator else sent['zero_accel']
@@ -334,6 +332,10 @@ def test_stray_publisher_samples_are_skipped_counted_and_leave_the_estimates_rig
         assert skipped.nonpositive_dt == sent['nonpositive_dt']
         assert skipped.gap == sent['gap']
         expected = estimator.batch(t, gyro, accel, node.estimator.params)
+        # the node has handled every sample; its last estimates may still be on their way
+        assert wait_for(lambda: len(out) == np.count_nonzero(~np.isnan(expected)))
+        angles = np.array([m.data for m in out])
+        assert np.all(np.isfinite(angles))
         np.testing.assert_allclose(angles, expected[~np.isnan(expected)], rtol=0, atol=1e-12)
         if estimator is not GyroIntegrator:  # for these every stray was skipped: as if
             clean = estimator.batch(t[is_clean], gyro[is_clean], accel[is_clean])  # unsent
