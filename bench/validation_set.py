@@ -98,7 +98,7 @@ def load(path: Path) -> dict:
     """Return the variables of a MATLAB file; ValueError says why it cannot be read."""
     try:
         return scipy.io.loadmat(str(path))
-    except (OSError, MatReadError, NotImplementedError) as error:
+    except (OSError, MatReadError, NotImplementedError, IndexError, ValueError) as error:
         raise ValueError(f'cannot read it as a MATLAB file: {error}') from None
 
 

@@ -366,9 +366,9 @@ def test_after_a_clipped_turn_the_accelerometer_is_trusted_until_the_angle_is_ba
 
 
 def test_the_turn_a_gap_left_unread_is_worked_off_by_the_accelerometer():
-    # at rest for 3 s, then four samples are lost and the turn at 2 rad/s starts halfway
-    # through the gap: the rate read after it, integrated over the whole 50 ms step, turns
-    # the filter by 0.1 rad where the sensor turned 0.05
+    # at rest for 3 s, then five samples are lost and the turn at 2 rad/s starts 25 ms
+    # before the next: the rate read there, integrated over the whole 60 ms step, turns the
+    # filter by 0.12 rad where the sensor turned 0.05
     rate, turn = 100.0, 2.0
     t = np.r_[np.arange(300), np.arange(305, 500)] / rate
     start = 3.025
@@ -377,10 +377,36 @@ def test_the_turn_a_gap_left_unread_is_worked_off_by_the_accelerometer():
     gyro = np.column_stack([true_rate, np.zeros(len(t)), np.zeros(len(t))])
     accel = np.column_stack([np.zeros(len(t)), G * np.sin(angle), G * np.cos(angle)])
     estimate = TiltKalman.batch(t, gyro, accel, KalmanParams(scale_correlation_time=0.0))
-    jump = turn * (0.05 - 0.025)
-    # the rate changed by 2 rad/s across a step 40 ms longer than usual: an angle of up to
-    # 2·0.04/2 rad is not known, and the accelerometer is trusted until it is worked off
+    jump = turn * (0.06 - 0.025)
+    # the rate changed by 2 rad/s across a step 50 ms longer than usual: an angle of up to
+    # 2·0.05/2 rad is not known, and the accelerometer is trusted until it is worked off
     assert rms_after(t, estimate, angle, start + 0.7, 5.0) < 0.2 * jump
+
+
+def test_stamps_that_jitter_by_a_millisecond_lose_no_samples():
+    # 100 Hz stamps rounded to the millisecond with ±1 ms of jitter, a rate that ripples by
+    # 2 rad/s between samples: no step is taken for one that lost samples
+    rng = np.random.default_rng(4)
+    n = 3000
+    t = np.round(np.arange(n) * 0.01 + rng.uniform(-0.001, 0.001, n), 3)
+    t[0] = 0.0
+    gyro = np.zeros((n, 3))
+    gyro[:, 0] = 3.0 * np.sin(2 * math.pi * 0.5 * t) + 1.0 * (-1.0) ** np.arange(n)
+    angle = np.cumsum(np.r_[0.0, gyro[1:, 0] * np.diff(t)])
+    accel = np.column_stack([np.zeros(n), G * np.sin(angle), G * np.cos(angle)])
+    f = TiltKalman(KalmanParams(scale_correlation_time=0.0))
+    unknown = []
+    for sample in zip(t, gyro, accel):
+        f.update(*sample)
+        unknown.append(f._state[kernel.CLIP_VAR])
+    assert max(unknown) == 0.0
+    t[1500:] += 0.02                  # two samples lost: now one step is
+    f = TiltKalman(KalmanParams(scale_correlation_time=0.0))
+    unknown = []
+    for sample in zip(t, gyro, accel):
+        f.update(*sample)
+        unknown.append(f._state[kernel.CLIP_VAR])
+    assert max(unknown[:1500]) == 0.0 and unknown[1500] > 0.0
 
 
 def test_a_clipped_turn_teaches_no_gyro_scale():

@@ -472,9 +472,9 @@ def test_without_numba_the_smoother_gives_the_same_numbers(tmp_path):
 
 
 def test_the_turn_a_gap_left_unread_is_worked_off_in_both_directions():
-    # as the causal filter's test: four samples lost at rest, the 2 rad/s turn starting
-    # halfway through the gap; the backward direction would carry the 0.05 rad the rate
-    # read after the gap over-turns into the rest before it
+    # as the causal filter's test: five samples lost at rest, the 2 rad/s turn starting
+    # 25 ms before the next; the backward direction would carry the 0.07 rad the rate read
+    # after the gap over-turns into the rest before it
     rate, turn = 100.0, 2.0
     t = np.r_[np.arange(300), np.arange(305, 600)] / rate
     start = 3.025
@@ -482,6 +482,6 @@ def test_the_turn_a_gap_left_unread_is_worked_off_in_both_directions():
     gyro = np.zeros((len(t), 3))
     gyro[:, 0] = np.where((t > start) & (t < start + 0.5), turn, 0.0)
     result = smooth(t, gyro, level(angle), KalmanParams(scale_correlation_time=0.0))
-    jump = turn * (0.05 - 0.025)
+    jump = turn * (0.06 - 0.025)
     around = (t > 2.0) & (t < 6.0)
     assert np.sqrt(np.mean((result.tilt - angle)[around] ** 2)) < 0.2 * jump

@@ -84,6 +84,7 @@ def test_a_pitch_trial_takes_raw_y_as_x_and_drops_its_repeated_row(tmp_path):
 @pytest.mark.parametrize('problem, message', [
     ('missing', 'cannot read it as a MATLAB file'),
     ('not a mat file', 'cannot read it as a MATLAB file'),
+    ('cut short', 'cannot read it as a MATLAB file'),
     ('no encoder', "no variable 'all_encoder'"),
     ('start past the end', 'no sample from 60 s on'),
 ])
@@ -93,6 +94,8 @@ def test_a_file_it_cannot_convert_is_named_in_one_line(tmp_path, capsys, problem
         path.write_text('t_s,gx_rad_s\n0,0\n')
     elif problem != 'missing':
         song_mat(path, np.linspace(0.0, 10.0, 20), mounting_deg=0.0)
+    if problem == 'cut short':
+        path.write_bytes(path.read_bytes()[:100])
     if problem == 'no encoder':
         mat = {k: v for k, v in scipy.io.loadmat(path).items()
                if not k.startswith('__') and k != 'all_encoder'}

@@ -76,10 +76,10 @@ its noise and the disturbance power s, then works off: the pre-filter and the co
 take at least the gain P_c/(P_c + (N_a²/dt + s)/g²) until P_c is spent. With
 gyro_full_scale = 0 (a gyro whose range is not known) the clipping level is found from the
 data: three identical readings in a row at the largest |ω| an axis has read, above 125 °/s
-(the smallest full scale MEMS gyros have), fix that axis's level. A step longer than the
-stream's usual one dt_n (the shortest lately) lost samples: the rate read at its end is
-integrated over all of it, and over the part not sampled a rate that changed by Δω across
-the step errs by up to |Δω|·(dt − dt_n)/2, whose square P_c takes as well.
+(the smallest full scale MEMS gyros have), fix that axis's level. A step more than 1.5
+times the stream's usual one dt_n (a running median of dt) lost samples: the rate read at
+its end is integrated over all of it, and over the part not sampled a rate that changed by
+Δω across the step errs by up to |Δω|·(dt − dt_n)/2, whose square P_c takes as well.
 
 Bias observability from motion: a gyro's scale-factor and cross-axis error σ_s (fraction
 of the rate; MPU-6050 datasheet ±3 %) makes the rate error σ_s·|ω| while the sensor turns,
@@ -271,6 +271,7 @@ class TiltKalman(_TiltEstimator):
         if hasattr(self, '_state'):
             self._state[kernel.CACHE_DT] = 0.0   # what depended on the old tuning
             self._state[kernel.CENTER] = 0.0
+            self._state[kernel.NOMINAL_STEP] = 0.0   # sample_time may set another step
             if (old.gyro_scale_error, old.scale_correlation_time) != (
                     value.gyro_scale_error, value.scale_correlation_time):
                 # the scale is learned anew under the new prior (or not at all), and a clip

@@ -59,7 +59,7 @@ SCALE_VAR = 70      # P_m: what is not known of m (its variance)
 # undoes what its first readings, taken as read, taught m
 SCALE_SAVED = 71
 LAST_RATE = 77      # (3) rad/s, the rate read at the previous sample
-NOMINAL_STEP = 80   # s, the stream's usual step: the shortest lately (0 = none yet)
+NOMINAL_STEP = 80   # s, the stream's usual step, a running median of dt (0 = none yet)
 STATE_SIZE = 81
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
@@ -79,11 +79,13 @@ MIN_FULL_SCALE = 2.18   # rad/s = 125 °/s
 SCALE_BOUND = 3.0
 MAX_SCALE = 0.5
 
-# A step longer than the stream's usual one lost samples. The usual step follows a shorter
-# one at once and a longer one by this fraction a sample (about a thousand samples to take
-# a lasting change of rate, while a lost sample here and there moves it by 0.1 % of its
-# excess)
-NOMINAL_STEP_RISE = 1e-3
+# A step more than LOST_STEP usual steps long lost samples (stamps that jitter, or are
+# rounded to the millisecond, make steps of 0.9–1.1 of the usual one; a lost sample makes
+# one of about 2). The usual step is a running median of dt: it moves by this fraction of
+# itself a sample towards each new dt (about 70 samples to take a rate twice or half the
+# old one; started afresh on a seed and on a retune)
+LOST_STEP = 1.5
+NOMINAL_STEP_RATE = 1e-2
 
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
@@ -295,14 +297,18 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     # (the Song logger's 15–44 ms gaps in 150–450 °/s sweeps)
     if ok:
         nominal = x[NOMINAL_STEP]
-        if nominal == 0.0 or dt < nominal:
+        if nominal == 0.0:
             nominal = dt
+        elif dt > LOST_STEP * nominal:
+            change = ((gx - x[LAST_RATE]) ** 2 + (gy - x[LAST_RATE + 1]) ** 2
+                      + (gz - x[LAST_RATE + 2]) ** 2)
+            clip_var += 0.25 * change * (dt - nominal) ** 2
+            nominal *= 1.0 + NOMINAL_STEP_RATE
         else:
-            nominal += NOMINAL_STEP_RISE * (dt - nominal)
+            nominal *= 1.0 + NOMINAL_STEP_RATE if dt > nominal else 1.0 - NOMINAL_STEP_RATE
         x[NOMINAL_STEP] = nominal
-        change = ((gx - x[LAST_RATE]) ** 2 + (gy - x[LAST_RATE + 1]) ** 2
-                  + (gz - x[LAST_RATE + 2]) ** 2)
-        clip_var += 0.25 * change * (dt - nominal) ** 2
+    else:
+        x[NOMINAL_STEP] = 0.0   # a seed: the stream may come back at another rate
     x[LAST_RATE], x[LAST_RATE + 1], x[LAST_RATE + 2] = gx, gy, gz
     clip_gain = 0.0
     if clip_var > 0.0:

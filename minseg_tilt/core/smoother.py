@@ -553,12 +553,13 @@ def _unread_turn(rate: np.ndarray, dt: np.ndarray) -> np.ndarray:
     Return the variance (rad²) of the turn each step's lost samples left unread.
 
     The causal filter's rule: a rate (N, 3) rad/s that changed by Δω across a step dt (N,) s
-    longer than the usual one dt_n errs by up to |Δω|·(dt − dt_n)/2; offline, dt_n is the
-    median step.
+    more than kernel.LOST_STEP usual steps dt_n long errs by up to |Δω|·(dt − dt_n)/2;
+    offline, dt_n is the median step.
     """
     change = np.zeros(len(dt))
     change[1:] = np.sum(np.diff(rate, axis=0) ** 2, axis=1)
-    return 0.25 * change * np.maximum(dt - np.median(dt), 0.0) ** 2
+    usual = float(np.median(dt))
+    return np.where(dt > kernel.LOST_STEP * usual, 0.25 * change * (dt - usual) ** 2, 0.0)
 
 
 def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams:
