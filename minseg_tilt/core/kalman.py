@@ -109,8 +109,8 @@ nothing, the angle P_c a clip left unknown counts as noise in m's update, and a 
 level found from the data restores m and P_m to what they were before the readings that
 revealed it. What it learns is the gyro's scale against the
 accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
-+2.5 % on pitch_slow (1.39° → 0.87°) but −0.84 % on roll_slow, where the accelerometer's own
-angle reads 2 % short of the encoder (0.67° → 0.92°).
++2.5 % on pitch_slow (1.33° → 0.84°) but −0.84 % on roll_slow, where the accelerometer's own
+angle reads 2 % short of the encoder (0.64° → 0.92°).
 """
 
 from collections.abc import Sequence
