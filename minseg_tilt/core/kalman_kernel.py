@@ -80,7 +80,7 @@ SCALE_BOUND = 3.0
 MAX_SCALE = 0.5
 
 # A step more than LOST_STEP usual steps long lost samples (stamps that jitter, or are
-# rounded to the millisecond, make steps of 0.9–1.1 of the usual one; a lost sample makes
+# rounded to the millisecond, make steps of 0.8–1.2 of the usual one; a lost sample makes
 # one of about 2). The usual step is a running median of dt: it moves by this fraction of
 # itself a sample towards each new dt (about 70 samples to take a rate twice or half the
 # old one; started afresh on a seed and on a retune)
