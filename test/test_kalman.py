@@ -383,6 +383,25 @@ def test_the_turn_a_gap_left_unread_is_worked_off_by_the_accelerometer():
     assert rms_after(t, estimate, angle, start + 0.7, 5.0) < 0.2 * jump
 
 
+def rippling(t):
+    """Return gyro, accel of a sensor turning at 3 rad/s with a 1 rad/s ripple every sample."""
+    gyro = np.zeros((len(t), 3))
+    gyro[:, 0] = 3.0 * np.sin(2 * math.pi * 0.5 * t) + 1.0 * (-1.0) ** np.arange(len(t))
+    angle = np.cumsum(np.r_[0.0, gyro[1:, 0] * np.diff(t)])
+    return gyro, np.column_stack([np.zeros(len(t)), G * np.sin(angle), G * np.cos(angle)])
+
+
+def unknown_angle(f, t, gyro, accel, retune=None):
+    """Return P_c (rad²) after each sample; retune = (k, params) sets the params at sample k."""
+    out = []
+    for k, sample in enumerate(zip(t, gyro, accel)):
+        if retune is not None and k == retune[0]:
+            f.params = retune[1]
+        f.update(*sample)
+        out.append(f._state[kernel.CLIP_VAR])
+    return np.array(out)
+
+
 def test_stamps_that_jitter_by_a_millisecond_lose_no_samples():
     # 100 Hz stamps rounded to the millisecond with ±1 ms of jitter, a rate that ripples by
     # 2 rad/s between samples: no step is taken for one that lost samples
@@ -390,23 +409,26 @@ def test_stamps_that_jitter_by_a_millisecond_lose_no_samples():
     n = 3000
     t = np.round(np.arange(n) * 0.01 + rng.uniform(-0.001, 0.001, n), 3)
     t[0] = 0.0
-    gyro = np.zeros((n, 3))
-    gyro[:, 0] = 3.0 * np.sin(2 * math.pi * 0.5 * t) + 1.0 * (-1.0) ** np.arange(n)
-    angle = np.cumsum(np.r_[0.0, gyro[1:, 0] * np.diff(t)])
-    accel = np.column_stack([np.zeros(n), G * np.sin(angle), G * np.cos(angle)])
-    f = TiltKalman(KalmanParams(scale_correlation_time=0.0))
-    unknown = []
-    for sample in zip(t, gyro, accel):
-        f.update(*sample)
-        unknown.append(f._state[kernel.CLIP_VAR])
-    assert max(unknown) == 0.0
+    gyro, accel = rippling(t)
+    params = KalmanParams(scale_correlation_time=0.0)
+    assert max(unknown_angle(TiltKalman(params), t, gyro, accel)) == 0.0
     t[1500:] += 0.02                  # two samples lost: now one step is
-    f = TiltKalman(KalmanParams(scale_correlation_time=0.0))
-    unknown = []
-    for sample in zip(t, gyro, accel):
-        f.update(*sample)
-        unknown.append(f._state[kernel.CLIP_VAR])
+    unknown = unknown_angle(TiltKalman(params), t, gyro, accel)
     assert max(unknown[:1500]) == 0.0 and unknown[1500] > 0.0
+
+
+def test_a_stream_back_at_another_rate_or_retuned_to_another_step_loses_no_samples():
+    params = KalmanParams(scale_correlation_time=0.0)
+    # 10 s at 100 Hz, a gap the filter restarts after, 10 s at 50 Hz
+    t = np.r_[np.arange(1000) * 0.01, 11.0 + np.arange(500) * 0.02]
+    gyro, accel = rippling(t)
+    assert max(unknown_angle(TiltKalman(params), t, gyro, accel)) == 0.0
+    # 25 Hz stamps integrated with a fixed sample_time of 10 ms, then with the stamps' steps
+    t = np.arange(1000) * 0.04
+    gyro, accel = rippling(t)
+    fixed = dataclasses.replace(params, sample_time=0.01)
+    unknown = unknown_angle(TiltKalman(fixed), t, gyro, accel, retune=(500, params))
+    assert max(unknown) == 0.0
 
 
 def test_a_clipped_turn_teaches_no_gyro_scale():
