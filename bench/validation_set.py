@@ -19,14 +19,24 @@ shared/data/README.md:
   axis is x (roll trials: diag(1, −1, −1); pitch trials: x = y, y = −x), the encoder angle
   plus the one mounting constant that makes it agree with atan2(a_y, a_z) on average over
   the window written; from ``--start`` seconds on (the shared files are the first 300 s).
+* **RepoIMU T-stick** (github.com/agnieszkaszczesna/RepoIMU, ``TStick/TStick_*.csv``;
+  A. Szczęsna et al., ICCVG 2016, LNCS 9972:509–520): a hand-held wand whose gyro clips at
+  ±7.4 rad/s in the fast trials, 100 Hz, the optical (Vicon) orientation synchronised with
+  it. The optical quaternion (w first) starts at the identity, in a frame whose up direction
+  is not given: it is taken as the mean specific force over the trial turned into that frame,
+  Σ R_k·a_k (a wand that ends where it started has a mean acceleration of nearly zero), and
+  u = R_kᵀ·up is the up direction in the IMU frame; roll and pitch as for BROAD, the whole
+  trial.
 
-Usage: ``.venv/bin/python bench/validation_set.py broad|song FILE.mat... --out DIR
-[--start S]``; paths are relative to the directory it is typed in.
+Usage: ``.venv/bin/python bench/validation_set.py broad|song|repoimu FILE... --out DIR
+[--start S]`` (.mat files, RepoIMU's .csv files); paths are relative to the directory it is
+typed in.
 """
 
 import argparse
 from pathlib import Path
 import sys
+import warnings
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
@@ -44,6 +54,8 @@ COLUMNS = ['t_s', 'gx_rad_s', 'gy_rad_s', 'gz_rad_s', 'ax_m_s2', 'ay_m_s2', 'az_
            'truth_roll_rad']
 BROAD_COLUMNS = COLUMNS + ['truth_pitch_rad', 'truth_qw', 'truth_qx', 'truth_qy', 'truth_qz',
                            'movement']
+REPOIMU_COLUMNS = COLUMNS + ['truth_pitch_rad']
+REPOIMU_HEADER_ROWS = 2   # the column groups, then their components
 
 
 def broad_table(mat: dict) -> np.ndarray:
@@ -64,6 +76,47 @@ def broad_table(mat: dict) -> np.ndarray:
     return np.column_stack([t, mat['imu_gyr'], mat['imu_acc'], np.arctan2(uy, uz),
                             np.arcsin(np.clip(-ux, -1.0, 1.0)), w, x, y, z,
                             np.ravel(mat['movement']).astype(float)])
+
+
+def repoimu_table(table: np.ndarray) -> np.ndarray:
+    """
+    Return the rows of REPOIMU_COLUMNS for one RepoIMU trial (its numeric rows).
+
+    The columns: time s, the optical quaternion w, x, y, z (IMU to the optical frame),
+    accelerometer (3) m/s², gyro (3) rad/s, magnetometer (3). t s from the first row.
+    """
+    t, quat, accel, gyro = table[:, 0], table[:, 1:5], table[:, 5:8], table[:, 8:11]
+    size = np.linalg.norm(quat, axis=1, keepdims=True)
+    if not np.any(size > 0.0):   # TStick_Test01_Static: zeros, no optical orientation
+        raise ValueError('it holds no optical orientation (every quaternion is zero)')
+    quat = np.where(size > 0.0, quat, np.nan) / np.where(size > 0.0, size, 1.0)
+    w, x, y, z = quat.T
+    rotation = np.stack([
+        np.column_stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+        np.column_stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+        np.column_stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+    ], axis=1)   # (N, 3, 3), rows of R(q)
+    known = np.all(np.isfinite(quat), axis=1)
+    up = np.einsum('nij,nj->i', rotation[known], accel[known])   # Σ R_k·a_k: up, optical frame
+    up /= np.linalg.norm(up)
+    ux, uy, uz = np.einsum('nji,j->in', rotation, up)   # u = R_kᵀ·up
+    return np.column_stack([t - t[0], gyro, accel, np.arctan2(uy, uz),
+                            np.arcsin(np.clip(-ux, -1.0, 1.0))])
+
+
+def read_repoimu(path: Path) -> np.ndarray:
+    """Return the numeric rows of a RepoIMU CSV; ValueError says why it cannot be read."""
+    try:
+        with warnings.catch_warnings():   # an empty file: said below, in the one line
+            warnings.simplefilter('ignore', UserWarning)
+            table = np.loadtxt(path, delimiter=';', skiprows=REPOIMU_HEADER_ROWS, ndmin=2,
+                               usecols=range(14))
+    except (UnicodeDecodeError, ValueError, IndexError) as error:
+        raise ValueError(f'not a RepoIMU trial (time;quaternion;acc;gyro;mag rows): {error}'
+                         ) from None
+    if len(table) == 0:
+        raise ValueError('it holds no samples')
+    return table
 
 
 def song_table(mat: dict, axis: str, start: float) -> np.ndarray:
@@ -103,7 +156,9 @@ def load(path: Path) -> dict:
 
 
 def convert(dataset: str, path: Path, start: float) -> tuple[str, list[str], np.ndarray]:
-    """Return the recording's name, header and rows from a dataset's .mat file."""
+    """Return the recording's name, header and rows from a dataset's file."""
+    if dataset == 'repoimu':
+        return path.stem, REPOIMU_COLUMNS, repoimu_table(read_repoimu(path))
     axis = song_axis(path) if dataset == 'song' else None
     mat = load(path)
     try:
@@ -129,14 +184,15 @@ def write_csv(path: Path, header: list[str], rows: np.ndarray) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Convert every file named on the command line; 1 and one line on the first failure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('dataset', choices=('broad', 'song'))
-    parser.add_argument('files', type=Path, nargs='+', help='the .mat files of the dataset')
+    parser.add_argument('dataset', choices=('broad', 'song', 'repoimu'))
+    parser.add_argument('files', type=Path, nargs='+',
+                        help="the dataset's files (.mat; RepoIMU: .csv)")
     parser.add_argument('--out', type=Path, required=True, help='folder for the CSVs')
     parser.add_argument('--start', type=float, default=0.0,
                         help='Song: first second of each trial written (default 0)')
     args = parser.parse_args(argv)
     if args.start and args.dataset != 'song':
-        parser.error('--start is for the Song trials (BROAD trials are written whole)')
+        parser.error('--start is for the Song trials (the others are written whole)')
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as error:

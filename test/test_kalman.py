@@ -459,6 +459,64 @@ def test_an_unknown_full_scale_is_found_from_the_clipped_readings():
     assert rms_after(t, found, angle, 1.3, 3.0) < 1.5 * rms_after(t, known, angle, 1.3, 3.0)
 
 
+def flicks(rate=100.0, levels=(5.0, 5.1), n_flicks=12, peak=9.0, seed=3):
+    """
+    Return t, gyro, accel, angle: tilt flicks out and back, peaks of 9 rad/s, gyro clipped.
+
+    The calibrated gyro clips at +levels[0] and −levels[1] rad/s, its clipped readings
+    wandering by 0.1 % (the calibration mixes the other axes into them).
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(rate * (2.0 + 1.5 * n_flicks))) / rate
+    true_rate = np.zeros(len(t))
+    width = 1.0 / 8.0   # s: each half flick, a half sine of this length
+    for k in range(n_flicks):
+        for start, sign in ((2.0 + 1.5 * k, 1.0), (2.0 + 1.5 * k + 0.6, -1.0)):
+            inside = (t >= start) & (t < start + width)
+            true_rate[inside] = sign * peak * np.sin(math.pi * (t[inside] - start) / width)
+    angle = np.cumsum(true_rate) / rate
+    up, down = levels
+    read = np.clip(true_rate, -down, up)
+    at_level = (read >= up) | (read <= -down)
+    read[at_level] *= 1.0 - 1e-3 * rng.random(at_level.sum())
+    gyro = np.column_stack([read + 1e-4 * rng.standard_normal(len(t)) * ~at_level,
+                            np.zeros(len(t)), np.zeros(len(t))])
+    accel = np.column_stack([np.zeros(len(t)), G * np.sin(angle), G * np.cos(angle)])
+    return t, gyro, accel, angle
+
+
+def test_a_calibrated_gyro_clipping_at_a_level_of_each_side_is_found_from_its_flat_runs():
+    # the clipped readings are never equal twice (no run of three equal readings), and the
+    # two sides clip 2 % apart: each side's level is found from its flat runs at its peak
+    t, gyro, accel, angle = flicks()
+    fixed = KalmanParams(gyro_full_scale=0.0, scale_correlation_time=0.0)
+    found = TiltKalman(fixed)
+    estimate = np.array([found.update(*sample) for sample in zip(t, gyro, accel)])
+    levels = found._state[kernel.CLIP_LEVEL:kernel.CLIP_LEVEL + 2]
+    np.testing.assert_allclose(levels, [5.0, 5.1], rtol=2 * kernel.CLIP_TOLERANCE)
+    ignored = TiltKalman.batch(t, gyro, accel, dataclasses.replace(
+        fixed, gyro_clip_detection=False))
+    # the first five flicks teach the levels; from then on each clip is worked off
+    assert rms_after(t, estimate, angle, 12.0, t[-1]) < 0.5 * rms_after(
+        t, ignored, angle, 12.0, t[-1])
+
+
+@pytest.mark.parametrize('rate', [100.0, 286.0])
+def test_a_swing_that_comes_back_to_one_peak_rate_again_and_again_is_not_clipping(rate):
+    # a machine's swing: ±4 rad/s at 1 Hz, every peak alike to far better than 0.5 %: their
+    # rounded tops are entered gently, so no level is found
+    t = np.arange(int(40 * rate)) / rate
+    noise = np.random.default_rng(5).standard_normal(len(t)) * 1e-3
+    omega = 4.0 * np.cos(2.0 * math.pi * t) + noise
+    angle = 4.0 * np.sin(2.0 * math.pi * t) / (2.0 * math.pi)
+    gyro = np.column_stack([omega, 0.5 * omega, np.zeros(len(t))])
+    accel = np.column_stack([np.zeros(len(t)), G * np.sin(angle), G * np.cos(angle)])
+    detecting = KalmanParams(gyro_full_scale=0.0)
+    plain = dataclasses.replace(detecting, gyro_clip_detection=False)
+    np.testing.assert_array_equal(TiltKalman.batch(t, gyro, accel, detecting),
+                                  TiltKalman.batch(t, gyro, accel, plain))
+
+
 def test_two_equal_peak_readings_or_a_slow_plateau_are_not_clipping():
     t, gyro, accel, _ = clipped_turn()
     plain = KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=False)

@@ -3,6 +3,7 @@
 import math
 from pathlib import Path
 
+from minseg_tilt.core import kalman_kernel as kernel
 from minseg_tilt.core import smoother
 from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.kalman import KalmanParams, TiltKalman
@@ -399,6 +400,23 @@ def test_on_every_shared_recording_the_smoother_beats_its_forward_pass(path):
     assert score(rec, result.tilt) < score(rec, causal), rec.name
 
 
+def test_flat_runs_entered_by_a_leap_give_the_level_and_a_swings_rounded_tops_none():
+    rate, n = 100.0, 4000
+    t = np.arange(n) / rate
+    swing = 4.0 * np.cos(2.0 * math.pi * t)   # every peak alike, 40 of them
+    params = KalmanParams(gyro_full_scale=0.0)
+    gyro = np.column_stack([swing, np.zeros(n), np.zeros(n)])
+    assert smoother.recording_clip_level(gyro, params).gyro_full_scale == 0.0
+    clipped = np.clip(1.5 * swing, -5.1, 5.0)
+    at_level = clipped >= 5.0
+    clipped[at_level] *= 1.0 - 1e-3 * np.random.default_rng(2).random(at_level.sum())
+    gyro = np.column_stack([clipped, np.zeros(n), np.zeros(n)])
+    found = smoother.recording_clip_level(gyro, params)
+    # the lower side's level serves both sides of every axis: the passes test |ω|
+    assert found.gyro_full_scale * SATURATION_FRACTION == pytest.approx(
+        5.0 * (1.0 - kernel.CLIP_TOLERANCE), rel=2e-3)
+
+
 def test_the_clipping_level_is_found_over_the_whole_recording_for_both_passes():
     rate, n = 100.0, 2000
     t = np.arange(n) / rate
@@ -412,8 +430,9 @@ def test_the_clipping_level_is_found_over_the_whole_recording_for_both_passes():
     omega[1500:1504] = 4.0           # now it reads its largest |ω| four times in a row
     gyro = np.column_stack([np.zeros(n), omega, np.zeros(n)])
     found = smoother.recording_clip_level(gyro, params)
-    assert found.gyro_full_scale * SATURATION_FRACTION == pytest.approx(4.0, rel=1e-12)
-    assert found.gyro_full_scale * SATURATION_FRACTION <= 4.0
+    level = 4.0 * (1.0 - kernel.CLIP_TOLERANCE)   # readings within 0.5 % of it are clipped
+    assert found.gyro_full_scale * SATURATION_FRACTION == pytest.approx(level, rel=1e-12)
+    assert found.gyro_full_scale * SATURATION_FRACTION <= level
     assert not found.gyro_clip_detection
     # a configured full scale, or no detection asked for, is left as it is
     assert smoother.recording_clip_level(gyro, KalmanParams()) == KalmanParams()

@@ -113,6 +113,59 @@ def test_a_file_that_is_no_tilt_trial_is_refused_in_one_line(tmp_path, capsys):
     assert 'not a Song tilt trial' in capsys.readouterr().err
 
 
+def repoimu_csv(path: Path, roll: np.ndarray, world_tilt: float, zero_rows: int = 0) -> None:
+    """
+    Write a RepoIMU-like trial: the wand rolls about x by roll (rad) from the optical frame.
+
+    The optical frame's up direction is tilted by world_tilt (rad) about x; the first
+    zero_rows have no optical orientation (a zero quaternion, as RepoIMU writes it).
+    """
+    n = len(roll)
+    quat = np.column_stack([np.cos(roll / 2), np.sin(roll / 2), np.zeros(n), np.zeros(n)])
+    quat[:zero_rows] = 0.0
+    tilt = world_tilt + roll   # u = R_x(roll)ᵀ·(0, sin w, cos w)
+    accel = 9.81 * np.column_stack([np.zeros(n), np.sin(tilt), np.cos(tilt)])
+    gyro = np.column_stack([np.gradient(roll, 0.01), np.zeros(n), np.zeros(n)])
+    rows = np.column_stack([0.08 + 0.01 * np.arange(n), quat, accel, gyro, np.zeros((n, 3))])
+    lines = ['Time (s);Vicon Orientation;;;;IMU Acceleration;;;IMU Gyroscope;;;'
+             'IMU Magnetometer;;;', ';W;X;Y;Z;X;Y;Z;X;Y;Z;X;Y;Z;']
+    lines += [';'.join(f'{v:.10g}' for v in row) + ';' for row in rows]
+    path.write_text('\n'.join(lines) + '\n')
+
+
+def test_a_repoimu_trial_finds_the_up_direction_of_its_optical_frame(tmp_path):
+    roll = 0.8 * np.sin(np.linspace(0.0, 6.0, 600))
+    repoimu_csv(tmp_path / 'TStick_Test99_Trial1.csv', roll, world_tilt=0.05, zero_rows=3)
+    assert validation_set.main(['repoimu', str(tmp_path / 'TStick_Test99_Trial1.csv'),
+                                '--out', str(tmp_path / 'out')]) == 0
+    rec = load_recording(tmp_path / 'out' / 'TStick_Test99_Trial1.csv')
+    assert np.all(np.isnan(rec.truth[:3]))   # no orientation there: no truth either
+    np.testing.assert_allclose(rec.truth[3:], 0.05 + roll[3:], atol=1e-7)
+    np.testing.assert_allclose(rec.columns['truth_pitch_rad'][3:], 0.0, atol=1e-7)
+    np.testing.assert_allclose(rec.t[:2], [0.0, 0.01])
+
+
+@pytest.mark.parametrize('problem, message', [
+    ('no orientation', 'no optical orientation'),
+    ('not numbers', 'not a RepoIMU trial'),
+    ('no rows', 'it holds no samples'),
+])
+def test_a_repoimu_file_it_cannot_convert_is_named_in_one_line(
+        tmp_path, capsys, problem, message):
+    path = tmp_path / 'TStick_Test01_Static.csv'
+    unknown = 50 if problem == 'no orientation' else 0
+    repoimu_csv(path, np.zeros(50), world_tilt=0.0, zero_rows=unknown)
+    lines = path.read_text().splitlines()
+    if problem == 'not numbers':
+        lines[10] = lines[10].replace('.', ',', 3)   # a decimal comma, as in some RepoIMU rows
+    elif problem == 'no rows':
+        lines = lines[:2]
+    path.write_text('\n'.join(lines) + '\n')
+    assert validation_set.main(['repoimu', str(path), '--out', str(tmp_path / 'out')]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and str(path) in err
+
+
 @pytest.mark.skipif(not (DATA / 'broad').is_dir(), reason=f'{DATA} is not here')
 def test_the_broad_conversion_reproduces_the_shared_file_it_came_from(tmp_path):
     shared = load_recording(DATA / 'broad' / '10_undisturbed_slow_translation_A.csv')

@@ -229,9 +229,10 @@ def initial_state(p: KalmanParams) -> np.ndarray:
 
 def start_scale(x, scale_error: float) -> None:
     """Set m = 0 and P_m = σ_s² (σ_s = scale_error) in state x, and in its clip snapshots."""
-    for index in (kernel.SCALE, *range(kernel.SCALE_SAVED, kernel.SCALE_SAVED + 6, 2)):
+    saved = range(kernel.SCALE_SAVED, kernel.SCALE_SAVED + 2 * kernel.SIDES, 2)
+    for index in (kernel.SCALE, *saved):
         x[index] = 0.0
-    for index in (kernel.SCALE_VAR, *range(kernel.SCALE_SAVED + 1, kernel.SCALE_SAVED + 6, 2)):
+    for index in (kernel.SCALE_VAR, *(i + 1 for i in saved)):
         x[index] = scale_error ** 2
 
 

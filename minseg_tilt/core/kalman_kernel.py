@@ -41,35 +41,56 @@ STEADY_BIAS = 32    # steady-state g₂
 STEADY_REF = 33     # steady-state k_ref
 BIAS_VAR = 34       # P_b, rad²/s²: the variance of the bias as measured at rest, aged
 CLIP_VAR = 35       # P_c, rad²: the angle not known since the gyro clipped or samples were lost
-PEAK = 36           # (3) rad/s, the largest |ω| seen on each axis
-PEAK_RUN = 39       # (3) how many samples in a row read exactly that largest |ω|
-CLIP_LEVEL = 42     # (3) rad/s, the clipping level found on each axis (0 = none yet)
+# the clip detector, per side of each axis (SIDES: +x, −x, +y, −y, +z, −z)
+PEAK = 36           # (6) rad/s, the largest reading seen on each side
+PEAK_RUN = 42       # (6) readings in a row within CLIP_TOLERANCE of that peak
+PEAK_SAME = 48      # (6) of them, the last ones that repeat one value exactly
+PEAK_EPISODES = 54  # (6) flat runs at that peak (EPISODE_RUN readings, entered steeply)
+PEAK_ENTRY = 60     # (6) rad/s, the step into the current run
+PEAK_STEP = 66      # (6) rad/s, the largest step within it
+CLIP_LEVEL = 72     # (6) rad/s, the clipping level found on each side (0 = none yet)
 # the expansion point of the cache: dt_c (s) and exp(−a·dt_c) of each rate a (1/s) below
-CENTER = 45         # s, 0 = none (the tuning changed)
-CENTER_EXP = 46     # (5) exp(−a·dt_c) for RATES, in their order
-CENTER_EXPM1 = 51   # (5) 1 − exp(−a·dt_c)
-RATES = 56          # (5) 1/T_w, 1/T_l, K_b/N_g, 1/T_f, k₁ (1/s)
-MAX_RATE = 61       # the largest of them, 1/s
-K2 = 62             # k₂ = √(q_b/r), 1/s²
-SCALE = 63          # m: the learned gyro scale-factor error: the rate is (1 + m)·(ω − b_r)
-J_U = 64            # (3) ∂u/∂m, in g
-J_F = 67            # (3) ∂f/∂m, in g
-SCALE_VAR = 70      # P_m: what is not known of m (its variance)
-# (3 × 2) per axis, m and P_m before that axis's last new peak |ω|: a clip found there
-# undoes what its first readings, taken as read, taught m
-SCALE_SAVED = 71
-LAST_RATE = 77      # (3) rad/s, the rate read at the previous sample
-NOMINAL_STEP = 80   # s, the stream's usual step, a running median of dt (0 = none yet)
-STATE_SIZE = 81
+CENTER = 78         # s, 0 = none (the tuning changed)
+CENTER_EXP = 79     # (5) exp(−a·dt_c) for RATES, in their order
+CENTER_EXPM1 = 84   # (5) 1 − exp(−a·dt_c)
+RATES = 89          # (5) 1/T_w, 1/T_l, K_b/N_g, 1/T_f, k₁ (1/s)
+MAX_RATE = 94       # the largest of them, 1/s
+K2 = 95             # k₂ = √(q_b/r), 1/s²
+SCALE = 96          # m: the learned gyro scale-factor error: the rate is (1 + m)·(ω − b_r)
+J_U = 97            # (3) ∂u/∂m, in g
+J_F = 100           # (3) ∂f/∂m, in g
+SCALE_VAR = 103     # P_m: what is not known of m (its variance)
+# (6 × 2) per side, m and P_m before its peak's first run: a clip found there undoes what
+# the readings that revealed it, taken as read, taught m
+SCALE_SAVED = 104
+LAST_RATE = 116     # (3) rad/s, the rate read at the previous sample
+NOMINAL_STEP = 119  # s, the stream's usual step, a running median of dt (0 = none yet)
+STATE_SIZE = 120
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
 EXPANSION_RANGE = 1e-4
 
-# A gyro clips at its full scale: it then reads the same extreme value sample after sample.
-# Three identical readings in a row at the largest |ω| seen on an axis, above the smallest
-# full scale MEMS gyros have (±125 °/s), are taken as that axis's clipping level.
+# A gyro clips at its full scale: it then reads the same extreme value sample after sample,
+# exactly where it puts out its raw counts (the MPU-6050), within a fraction of a percent
+# where it puts out calibrated rates, into which the calibration mixes the other axes and
+# the temperature (RepoIMU's T-stick: within 0.4 % of the level, and 7.26 rad/s on one side
+# against 7.37 on the other, so each side of an axis has a level of its own). A side's
+# clipping level is found from the data, above the smallest full scale MEMS gyros have
+# (±125 °/s), when its largest reading is read CLIP_RUN times in a row exactly, or when it
+# is come back to in CLIP_EPISODES flat runs: EPISODE_RUN readings or more within
+# CLIP_TOLERANCE of it, entered by a step more than CLIP_STEEPNESS times the largest step
+# among them. A clip is entered by a leap and then stays flat; the rounded top of a smooth
+# peak, sampled anywhere, is entered by at most three times its steps within (a parabola),
+# so a swing that comes back to one peak rate again and again is no clip. (No false level
+# on any BROAD or Song trial, up to 18 rad/s at 286 Hz.) Readings within CLIP_TOLERANCE of
+# the level count as clipped from then on.
 CLIP_RUN = 3
+CLIP_TOLERANCE = 5e-3
+EPISODE_RUN = 3
+CLIP_STEEPNESS = 4.0
+CLIP_EPISODES = 5
+SIDES = 6
 MIN_FULL_SCALE = 2.18   # rad/s = 125 °/s
 # The learned scale m stays within 3 σ_s (the gyro's tolerance and the accelerometer's,
 # which m is measured against, together): a run of readings it mistakes for a scale error
@@ -263,8 +284,13 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         saturated = abs(gx) >= saturation or abs(gy) >= saturation or abs(gz) >= saturation
         level = saturation
     elif c[CLIP_DETECTION] > 0.0:
-        saturated = _clipped(x, 0, abs(gx)) | _clipped(x, 1, abs(gy)) | _clipped(x, 2, abs(gz))
-        level = max(x[CLIP_LEVEL], x[CLIP_LEVEL + 1], x[CLIP_LEVEL + 2])
+        lx, ly, lz = x[LAST_RATE], x[LAST_RATE + 1], x[LAST_RATE + 2]
+        saturated = (_clipped(x, 0, gx, lx) | _clipped(x, 1, -gx, -lx)
+                     | _clipped(x, 2, gy, ly) | _clipped(x, 3, -gy, -ly)
+                     | _clipped(x, 4, gz, lz) | _clipped(x, 5, -gz, -lz))
+        level = x[CLIP_LEVEL]
+        for side in range(1, SIDES):
+            level = max(level, x[CLIP_LEVEL + side])
     else:
         saturated = False
         level = 0.0
@@ -412,31 +438,56 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
 
 
 @njit
-def _clipped(x, axis: int, value: float) -> bool:
+def _clipped(x, side: int, value: float, previous: float) -> bool:
     """
-    Return True when |ω| = value (rad/s) on the axis is at its clipping level, found here.
+    Return True when the reading on a side (rad/s, that side's sign taken off) is clipped.
 
-    A level found restores m and P_m to what they were before its run of readings began.
+    ``previous`` is the axis's reading before it, the same way round. A level found
+    restores m and P_m to what they were before the first run at its peak.
     """
-    level = x[CLIP_LEVEL + axis]
+    level = x[CLIP_LEVEL + side]
     if level > 0.0:
         return value >= level
-    peak = x[PEAK + axis]
-    if value > peak:
-        x[PEAK + axis] = value
-        x[PEAK_RUN + axis] = 1.0
-        x[SCALE_SAVED + 2 * axis], x[SCALE_SAVED + 2 * axis + 1] = x[SCALE], x[SCALE_VAR]
-    elif value == peak:
-        if x[PEAK_RUN + axis] == 0.0:   # a new run at the old peak: snapshot again
-            x[SCALE_SAVED + 2 * axis], x[SCALE_SAVED + 2 * axis + 1] = x[SCALE], x[SCALE_VAR]
-        x[PEAK_RUN + axis] += 1.0
-        if x[PEAK_RUN + axis] >= CLIP_RUN and peak >= MIN_FULL_SCALE:
-            x[CLIP_LEVEL + axis] = peak
-            x[SCALE], x[SCALE_VAR] = x[SCALE_SAVED + 2 * axis], x[SCALE_SAVED + 2 * axis + 1]
+    peak = x[PEAK + side]
+    if value > peak * (1.0 + CLIP_TOLERANCE):   # a new peak
+        x[PEAK + side] = value
+        x[PEAK_RUN + side] = 1.0
+        x[PEAK_SAME + side] = 1.0
+        x[PEAK_EPISODES + side] = 0.0
+        x[PEAK_ENTRY + side] = value - previous
+        x[PEAK_STEP + side] = 0.0
+        _save_scale(x, side)
+    elif value >= peak * (1.0 - CLIP_TOLERANCE):   # at the peak
+        if x[PEAK_RUN + side] == 0.0:   # a run back at the old peak
+            if x[PEAK_EPISODES + side] == 0.0:
+                _save_scale(x, side)
+            x[PEAK_ENTRY + side] = value - previous
+            x[PEAK_STEP + side] = 0.0
+        else:
+            x[PEAK_STEP + side] = max(x[PEAK_STEP + side], abs(value - previous))
+        x[PEAK_RUN + side] += 1.0
+        x[PEAK_SAME + side] = x[PEAK_SAME + side] + 1.0 if value == previous else 1.0
+        x[PEAK + side] = peak = max(peak, value)
+        if (x[PEAK_RUN + side] == EPISODE_RUN
+                and x[PEAK_ENTRY + side] > CLIP_STEEPNESS * x[PEAK_STEP + side]):
+            x[PEAK_EPISODES + side] += 1.0
+        if peak >= MIN_FULL_SCALE and (x[PEAK_SAME + side] >= CLIP_RUN
+                                       or x[PEAK_EPISODES + side] >= CLIP_EPISODES):
+            x[CLIP_LEVEL + side] = peak * (1.0 - CLIP_TOLERANCE)
+            x[SCALE] = x[SCALE_SAVED + 2 * side]
+            x[SCALE_VAR] = x[SCALE_SAVED + 2 * side + 1]
             return True
     else:
-        x[PEAK_RUN + axis] = 0.0
+        x[PEAK_RUN + side] = 0.0
+        x[PEAK_SAME + side] = 0.0
     return False
+
+
+@njit
+def _save_scale(x, side: int) -> None:
+    """Keep m and P_m in the side's snapshot."""
+    x[SCALE_SAVED + 2 * side] = x[SCALE]
+    x[SCALE_SAVED + 2 * side + 1] = x[SCALE_VAR]
 
 
 @njit

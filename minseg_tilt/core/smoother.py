@@ -566,23 +566,21 @@ def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams
     """
     Return the parameters with the clipping level of the whole recording, gyro (N, 3) rad/s.
 
-    With ``gyro_full_scale`` 0 the causal filter finds a clipping level as it goes: three
-    identical readings in a row at the largest |ω| an axis has read so far, above 125 °/s.
+    With ``gyro_full_scale`` 0 the causal filter finds a clipping level as it goes, per side
+    of each axis (:func:`minseg_tilt.core.kalman_kernel._clipped`): its largest reading so
+    far read three times in a row, or come back to in five flat runs within 0.5 % of it,
+    each entered by a leap, above 125 °/s.
     So far is not the whole recording, and the time-reversed pass has a different past:
     three equal readings at the peak of its first seconds would clip a gyro that never
-    clipped (BROAD 32). Both passes take the rule over the whole recording instead: an
-    axis clips at its largest |ω| if it reads it three times in a row; the lowest such
-    level is the full scale, and without one the gyro never clips.
+    clipped (BROAD 32). Both passes take the rule over the whole recording instead: a side
+    clips just below its largest reading if the rule holds for it there; the lowest such
+    level is the full scale (one level for every side: the passes test |ω|), and without
+    one the gyro never clips.
     """
     if params.gyro_full_scale > 0.0 or not params.gyro_clip_detection:
         return params
-    levels = []
-    for axis in np.abs(gyro).T:
-        peak = float(np.max(axis, initial=0.0))
-        at_peak = np.concatenate([[0], (axis == peak).astype(np.int8), [0]])
-        edges = np.flatnonzero(np.diff(at_peak))
-        if peak >= kernel.MIN_FULL_SCALE and np.any(edges[1::2] - edges[::2] >= kernel.CLIP_RUN):
-            levels.append(peak)
+    levels = [level for axis in gyro.T for side in (axis, -axis)
+              if (level := _side_clip_level(side)) > 0.0]
     full_scale = 0.0
     if levels:   # the kernel clips at full scale·SATURATION_FRACTION: not above the level
         full_scale = min(levels) / SATURATION_FRACTION
@@ -590,6 +588,28 @@ def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams
             full_scale = math.nextafter(full_scale, 0.0)
         full_scale = min(full_scale, KALMAN_RANGES['gyro_full_scale'][1])
     return replace(params, gyro_full_scale=full_scale, gyro_clip_detection=False)
+
+
+def _side_clip_level(reading: np.ndarray) -> float:
+    """Return the clipping level (rad/s) of one side's readings (N,), or 0 if it never clips."""
+    peak = float(np.max(reading, initial=0.0))
+    if peak < kernel.MIN_FULL_SCALE:
+        return 0.0
+    level = peak * (1.0 - kernel.CLIP_TOLERANCE)
+
+    def runs(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], flags.astype(np.int8), [0]])))
+        return edges[::2], edges[1::2] - edges[::2]
+    if np.any(runs(reading == peak)[1] >= kernel.CLIP_RUN):
+        return level
+    episodes = 0
+    for start, length in zip(*runs(reading >= level)):
+        if start == 0 or length < kernel.EPISODE_RUN:
+            continue
+        entry = reading[start] - reading[start - 1]
+        within = np.max(np.abs(np.diff(reading[start:start + kernel.EPISODE_RUN])))
+        episodes += entry > kernel.CLIP_STEEPNESS * within
+    return level if episodes >= kernel.CLIP_EPISODES else 0.0
 
 
 def _drift_variances(ahead: PassRun, behind: PassRun, rate: np.ndarray, both: np.ndarray,
