@@ -96,8 +96,10 @@ def repoimu_table(table: np.ndarray) -> np.ndarray:
         np.column_stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
         np.column_stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
     ], axis=1)   # (N, 3, 3), rows of R(q)
-    known = np.all(np.isfinite(quat), axis=1)
+    known = np.all(np.isfinite(quat), axis=1) & np.all(np.isfinite(accel), axis=1)
     up = np.einsum('nij,nj->i', rotation[known], accel[known])   # Σ R_k·a_k: up, optical frame
+    if not np.linalg.norm(up) > 0.0:
+        raise ValueError('its specific force sums to zero: no up direction to take')
     up /= np.linalg.norm(up)
     ux, uy, uz = np.einsum('nji,j->in', rotation, up)   # u = R_kᵀ·up
     return np.column_stack([t - t[0], gyro, accel, np.arctan2(uy, uz),

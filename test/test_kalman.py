@@ -517,6 +517,43 @@ def test_a_swing_that_comes_back_to_one_peak_rate_again_and_again_is_not_clippin
                                   TiltKalman.batch(t, gyro, accel, plain))
 
 
+def readings(n, runs):
+    """Return t and gyro (n, 3): x reads 0 rad/s but for each (start, values) in runs."""
+    omega = np.zeros(n)
+    for start, values in runs:
+        omega[start:start + len(values)] = values
+    return np.arange(n) / 100.0, np.column_stack([omega, np.zeros(n), np.zeros(n)])
+
+
+def flat(level):
+    """Return a flat run at level (rad/s): three readings within 0.2 % of each other."""
+    return level * np.array([0.999, 0.998, 0.9985])
+
+
+CREEP = 3.0 * 1.003 ** np.arange(101)   # 3.0 → 4.05 rad/s by 0.3 % a sample
+
+
+@pytest.mark.parametrize('case, runs, clips', [
+    ('five flat runs entered by a leap', [(40 * k + 10, flat(5.0)) for k in range(5)], True),
+    ('the first of them at the seed', [(40 * k, flat(5.0)) for k in range(5)], False),
+    ('a peak that creeps up between them',
+     [(40 * k + 10, flat(3.0)) for k in range(4)] + [(200, CREEP), (400, flat(4.0))], False),
+    ('the largest reading once, a smaller one three times exactly',
+     [(10, [5.0]), (50, [4.99, 4.99, 4.99])], False),
+    ('the largest reading three times exactly', [(10, [4.0]), (50, [5.0, 5.0, 5.0])], True),
+])
+def test_a_side_clips_on_flat_runs_at_its_peak_or_its_largest_reading_repeated(
+        case, runs, clips):
+    t, gyro = readings(500, runs)
+    accel = np.tile([0.0, 0.0, G], (len(t), 1))
+    f = TiltKalman(KalmanParams(gyro_full_scale=0.0))
+    for sample in zip(t, gyro, accel):
+        f.update(*sample)
+    level = f._state[kernel.CLIP_LEVEL]   # the +x side
+    assert (level > 0.0) == clips, case
+    assert not np.any(f._state[kernel.CLIP_LEVEL + 1:kernel.CLIP_LEVEL + kernel.SIDES])
+
+
 def test_two_equal_peak_readings_or_a_slow_plateau_are_not_clipping():
     t, gyro, accel, _ = clipped_turn()
     plain = KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=False)

@@ -113,35 +113,47 @@ def test_a_file_that_is_no_tilt_trial_is_refused_in_one_line(tmp_path, capsys):
     assert 'not a Song tilt trial' in capsys.readouterr().err
 
 
-def repoimu_csv(path: Path, roll: np.ndarray, world_tilt: float, zero_rows: int = 0) -> None:
+def repoimu_csv(path: Path, roll: np.ndarray, world_tilt: float, pitch: float = 0.0,
+                zero_rows: int = 0) -> np.ndarray:
     """
-    Write a RepoIMU-like trial: the wand rolls about x by roll (rad) from the optical frame.
+    Write a RepoIMU-like trial and return its up direction u (N, 3) in the IMU frame.
 
-    The optical frame's up direction is tilted by world_tilt (rad) about x; the first
-    zero_rows have no optical orientation (a zero quaternion, as RepoIMU writes it).
+    The wand turns by R = R_y(pitch)·R_x(roll) (rad) from the optical frame, whose up
+    direction is tilted by world_tilt (rad) about x: u = R_x(−roll)·R_y(−pitch)·up. The
+    first zero_rows have no optical orientation (a zero quaternion, as RepoIMU writes it).
     """
     n = len(roll)
-    quat = np.column_stack([np.cos(roll / 2), np.sin(roll / 2), np.zeros(n), np.zeros(n)])
+    quat = roll_quaternion(roll, pitch)
     quat[:zero_rows] = 0.0
-    tilt = world_tilt + roll   # u = R_x(roll)ᵀ·(0, sin w, cos w)
-    accel = 9.81 * np.column_stack([np.zeros(n), np.sin(tilt), np.cos(tilt)])
+    # R_y(−pitch)·(0, sin w, cos w), then R_x(−roll) of that
+    a, b, c = -math.sin(pitch) * math.cos(world_tilt), math.sin(world_tilt), \
+        math.cos(pitch) * math.cos(world_tilt)
+    up = np.column_stack([np.full(n, a), np.cos(roll) * b + np.sin(roll) * c,
+                          -np.sin(roll) * b + np.cos(roll) * c])
     gyro = np.column_stack([np.gradient(roll, 0.01), np.zeros(n), np.zeros(n)])
-    rows = np.column_stack([0.08 + 0.01 * np.arange(n), quat, accel, gyro, np.zeros((n, 3))])
+    rows = np.column_stack([0.08 + 0.01 * np.arange(n), quat, 9.81 * up, gyro, np.zeros((n, 3))])
     lines = ['Time (s);Vicon Orientation;;;;IMU Acceleration;;;IMU Gyroscope;;;'
              'IMU Magnetometer;;;', ';W;X;Y;Z;X;Y;Z;X;Y;Z;X;Y;Z;']
     lines += [';'.join(f'{v:.10g}' for v in row) + ';' for row in rows]
     path.write_text('\n'.join(lines) + '\n')
+    return up
 
 
-def test_a_repoimu_trial_finds_the_up_direction_of_its_optical_frame(tmp_path):
+@pytest.mark.parametrize('world_tilt, pitch', [(0.05, 0.0), (0.0, 0.3), (-0.1, -0.2)])
+def test_a_repoimu_trial_finds_the_up_direction_of_its_optical_frame(tmp_path, world_tilt,
+                                                                     pitch):
     roll = 0.8 * np.sin(np.linspace(0.0, 6.0, 600))
-    repoimu_csv(tmp_path / 'TStick_Test99_Trial1.csv', roll, world_tilt=0.05, zero_rows=3)
+    up = repoimu_csv(tmp_path / 'TStick_Test99_Trial1.csv', roll, world_tilt, pitch,
+                     zero_rows=3)
     assert validation_set.main(['repoimu', str(tmp_path / 'TStick_Test99_Trial1.csv'),
                                 '--out', str(tmp_path / 'out')]) == 0
     rec = load_recording(tmp_path / 'out' / 'TStick_Test99_Trial1.csv')
     assert np.all(np.isnan(rec.truth[:3]))   # no orientation there: no truth either
-    np.testing.assert_allclose(rec.truth[3:], 0.05 + roll[3:], atol=1e-7)
-    np.testing.assert_allclose(rec.columns['truth_pitch_rad'][3:], 0.0, atol=1e-7)
+    np.testing.assert_allclose(rec.truth[3:], np.arctan2(up[3:, 1], up[3:, 2]), atol=1e-7)
+    np.testing.assert_allclose(rec.columns['truth_pitch_rad'][3:], np.arcsin(-up[3:, 0]),
+                               atol=1e-7)
+    if world_tilt == 0.0:
+        np.testing.assert_allclose(rec.columns['truth_pitch_rad'][3:], pitch, atol=1e-7)
     np.testing.assert_allclose(rec.t[:2], [0.0, 0.01])
 
 
@@ -149,6 +161,7 @@ def test_a_repoimu_trial_finds_the_up_direction_of_its_optical_frame(tmp_path):
     ('no orientation', 'no optical orientation'),
     ('not numbers', 'not a RepoIMU trial'),
     ('no rows', 'it holds no samples'),
+    ('no gravity', 'no up direction'),
 ])
 def test_a_repoimu_file_it_cannot_convert_is_named_in_one_line(
         tmp_path, capsys, problem, message):
@@ -160,6 +173,9 @@ def test_a_repoimu_file_it_cannot_convert_is_named_in_one_line(
         lines[10] = lines[10].replace('.', ',', 3)   # a decimal comma, as in some RepoIMU rows
     elif problem == 'no rows':
         lines = lines[:2]
+    elif problem == 'no gravity':   # a free fall: the specific force is zero throughout
+        lines = lines[:2] + [';'.join(f.split(';')[:5] + ['0'] * 3 + f.split(';')[8:])
+                             for f in lines[2:]]
     path.write_text('\n'.join(lines) + '\n')
     assert validation_set.main(['repoimu', str(path), '--out', str(tmp_path / 'out')]) == 1
     err = capsys.readouterr().err.strip()

@@ -42,30 +42,31 @@ STEADY_REF = 33     # steady-state k_ref
 BIAS_VAR = 34       # P_b, rad²/s²: the variance of the bias as measured at rest, aged
 CLIP_VAR = 35       # P_c, rad²: the angle not known since the gyro clipped or samples were lost
 # the clip detector, per side of each axis (SIDES: +x, −x, +y, −y, +z, −z)
-PEAK = 36           # (6) rad/s, the largest reading seen on each side
-PEAK_RUN = 42       # (6) readings in a row within CLIP_TOLERANCE of that peak
-PEAK_SAME = 48      # (6) of them, the last ones that repeat one value exactly
-PEAK_EPISODES = 54  # (6) flat runs at that peak (EPISODE_RUN readings, entered steeply)
-PEAK_ENTRY = 60     # (6) rad/s, the step into the current run
-PEAK_STEP = 66      # (6) rad/s, the largest step within it
-CLIP_LEVEL = 72     # (6) rad/s, the clipping level found on each side (0 = none yet)
+PEAK = 36           # (6) rad/s, each side's peak: the first reading past the last by 0.5 %
+PEAK_TOP = 42       # (6) rad/s, the largest reading seen on each side
+PEAK_RUN = 48       # (6) readings in a row within CLIP_TOLERANCE of the peak
+PEAK_SAME = 54      # (6) readings in a row that repeat the largest reading exactly
+PEAK_EPISODES = 60  # (6) flat runs at the peak (EPISODE_RUN readings, entered steeply)
+PEAK_ENTRY = 66     # (6) rad/s, the step into the current run
+PEAK_STEP = 72      # (6) rad/s, the largest step within it
+CLIP_LEVEL = 78     # (6) rad/s, the clipping level found on each side (0 = none yet)
 # the expansion point of the cache: dt_c (s) and exp(−a·dt_c) of each rate a (1/s) below
-CENTER = 78         # s, 0 = none (the tuning changed)
-CENTER_EXP = 79     # (5) exp(−a·dt_c) for RATES, in their order
-CENTER_EXPM1 = 84   # (5) 1 − exp(−a·dt_c)
-RATES = 89          # (5) 1/T_w, 1/T_l, K_b/N_g, 1/T_f, k₁ (1/s)
-MAX_RATE = 94       # the largest of them, 1/s
-K2 = 95             # k₂ = √(q_b/r), 1/s²
-SCALE = 96          # m: the learned gyro scale-factor error: the rate is (1 + m)·(ω − b_r)
-J_U = 97            # (3) ∂u/∂m, in g
-J_F = 100           # (3) ∂f/∂m, in g
-SCALE_VAR = 103     # P_m: what is not known of m (its variance)
+CENTER = 84         # s, 0 = none (the tuning changed)
+CENTER_EXP = 85     # (5) exp(−a·dt_c) for RATES, in their order
+CENTER_EXPM1 = 90   # (5) 1 − exp(−a·dt_c)
+RATES = 95          # (5) 1/T_w, 1/T_l, K_b/N_g, 1/T_f, k₁ (1/s)
+MAX_RATE = 100      # the largest of them, 1/s
+K2 = 101            # k₂ = √(q_b/r), 1/s²
+SCALE = 102         # m: the learned gyro scale-factor error: the rate is (1 + m)·(ω − b_r)
+J_U = 103           # (3) ∂u/∂m, in g
+J_F = 106           # (3) ∂f/∂m, in g
+SCALE_VAR = 109     # P_m: what is not known of m (its variance)
 # (6 × 2) per side, m and P_m before its peak's first run: a clip found there undoes what
 # the readings that revealed it, taken as read, taught m
-SCALE_SAVED = 104
-LAST_RATE = 116     # (3) rad/s, the rate read at the previous sample
-NOMINAL_STEP = 119  # s, the stream's usual step, a running median of dt (0 = none yet)
-STATE_SIZE = 120
+SCALE_SAVED = 110
+LAST_RATE = 122     # (3) rad/s, the rate read at the previous sample
+NOMINAL_STEP = 125  # s, the stream's usual step, a running median of dt (0 = none yet)
+STATE_SIZE = 126
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
@@ -77,13 +78,15 @@ EXPANSION_RANGE = 1e-4
 # the temperature (RepoIMU's T-stick: within 0.4 % of the level, and 7.26 rad/s on one side
 # against 7.37 on the other, so each side of an axis has a level of its own). A side's
 # clipping level is found from the data, above the smallest full scale MEMS gyros have
-# (±125 °/s), when its largest reading is read CLIP_RUN times in a row exactly, or when it
-# is come back to in CLIP_EPISODES flat runs: EPISODE_RUN readings or more within
-# CLIP_TOLERANCE of it, entered by a step more than CLIP_STEEPNESS times the largest step
-# among them. A clip is entered by a leap and then stays flat; the rounded top of a smooth
-# peak, sampled anywhere, is entered by at most three times its steps within (a parabola),
-# so a swing that comes back to one peak rate again and again is no clip. (No false level
-# on any BROAD or Song trial, up to 18 rad/s at 286 Hz.) Readings within CLIP_TOLERANCE of
+# (±125 °/s), when its largest reading is read CLIP_RUN times in a row exactly, or when its
+# peak (the first reading past the one before by more than CLIP_TOLERANCE: a peak that
+# creeps up starts the count afresh) is come back to in CLIP_EPISODES flat runs:
+# EPISODE_RUN readings or more within CLIP_TOLERANCE of it, entered by a step more than
+# CLIP_STEEPNESS times the largest step among them (a run at a seed was not seen entered).
+# A clip is entered by a leap and then stays flat; the rounded top of a smooth peak,
+# sampled anywhere, is entered by at most three times its steps within (a parabola), so a
+# swing that comes back to one peak rate again and again is no clip. (No false level on
+# any BROAD or Song trial, up to 18 rad/s at 286 Hz.) Readings within CLIP_TOLERANCE of
 # the level count as clipped from then on.
 CLIP_RUN = 3
 CLIP_TOLERANCE = 5e-3
@@ -285,9 +288,9 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         level = saturation
     elif c[CLIP_DETECTION] > 0.0:
         lx, ly, lz = x[LAST_RATE], x[LAST_RATE + 1], x[LAST_RATE + 2]
-        saturated = (_clipped(x, 0, gx, lx) | _clipped(x, 1, -gx, -lx)
-                     | _clipped(x, 2, gy, ly) | _clipped(x, 3, -gy, -ly)
-                     | _clipped(x, 4, gz, lz) | _clipped(x, 5, -gz, -lz))
+        saturated = (_clipped(x, 0, gx, lx, ok) | _clipped(x, 1, -gx, -lx, ok)
+                     | _clipped(x, 2, gy, ly, ok) | _clipped(x, 3, -gy, -ly, ok)
+                     | _clipped(x, 4, gz, lz, ok) | _clipped(x, 5, -gz, -lz, ok))
         level = x[CLIP_LEVEL]
         for side in range(1, SIDES):
             level = max(level, x[CLIP_LEVEL + side])
@@ -438,49 +441,56 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
 
 
 @njit
-def _clipped(x, side: int, value: float, previous: float) -> bool:
+def _clipped(x, side: int, value: float, previous: float, ok: bool) -> bool:
     """
     Return True when the reading on a side (rad/s, that side's sign taken off) is clipped.
 
-    ``previous`` is the axis's reading before it, the same way round. A level found
-    restores m and P_m to what they were before the first run at its peak.
+    ``previous`` is the axis's reading before it, the same way round; ``ok`` is False on a
+    seed, whose previous reading is none (a run starting there was not seen entered). A
+    level found restores m and P_m to what they were before the first run at its peak.
     """
     level = x[CLIP_LEVEL + side]
     if level > 0.0:
         return value >= level
-    peak = x[PEAK + side]
-    if value > peak * (1.0 + CLIP_TOLERANCE):   # a new peak
-        x[PEAK + side] = value
-        x[PEAK_RUN + side] = 1.0
+    step = value - previous if ok else 0.0
+    if value > x[PEAK_TOP + side]:
+        x[PEAK_TOP + side] = value
         x[PEAK_SAME + side] = 1.0
+    elif value == x[PEAK_TOP + side]:
+        x[PEAK_SAME + side] = x[PEAK_SAME + side] + 1.0 if ok and value == previous else 1.0
+    else:
+        x[PEAK_SAME + side] = 0.0
+    peak = x[PEAK + side]
+    if value > peak * (1.0 + CLIP_TOLERANCE):   # a new peak: the count starts afresh
+        x[PEAK + side] = peak = value
+        x[PEAK_RUN + side] = 1.0
         x[PEAK_EPISODES + side] = 0.0
-        x[PEAK_ENTRY + side] = value - previous
+        x[PEAK_ENTRY + side] = step
         x[PEAK_STEP + side] = 0.0
         _save_scale(x, side)
     elif value >= peak * (1.0 - CLIP_TOLERANCE):   # at the peak
-        if x[PEAK_RUN + side] == 0.0:   # a run back at the old peak
+        if x[PEAK_RUN + side] == 0.0:   # a run back at the peak
             if x[PEAK_EPISODES + side] == 0.0:
                 _save_scale(x, side)
-            x[PEAK_ENTRY + side] = value - previous
+            x[PEAK_ENTRY + side] = step
             x[PEAK_STEP + side] = 0.0
         else:
-            x[PEAK_STEP + side] = max(x[PEAK_STEP + side], abs(value - previous))
+            x[PEAK_STEP + side] = max(x[PEAK_STEP + side], abs(step))
         x[PEAK_RUN + side] += 1.0
-        x[PEAK_SAME + side] = x[PEAK_SAME + side] + 1.0 if value == previous else 1.0
-        x[PEAK + side] = peak = max(peak, value)
         if (x[PEAK_RUN + side] == EPISODE_RUN
                 and x[PEAK_ENTRY + side] > CLIP_STEEPNESS * x[PEAK_STEP + side]):
             x[PEAK_EPISODES + side] += 1.0
-        if peak >= MIN_FULL_SCALE and (x[PEAK_SAME + side] >= CLIP_RUN
-                                       or x[PEAK_EPISODES + side] >= CLIP_EPISODES):
-            x[CLIP_LEVEL + side] = peak * (1.0 - CLIP_TOLERANCE)
-            x[SCALE] = x[SCALE_SAVED + 2 * side]
-            x[SCALE_VAR] = x[SCALE_SAVED + 2 * side + 1]
-            return True
     else:
         x[PEAK_RUN + side] = 0.0
-        x[PEAK_SAME + side] = 0.0
-    return False
+    if x[PEAK_TOP + side] >= MIN_FULL_SCALE and x[PEAK_SAME + side] >= CLIP_RUN:
+        x[CLIP_LEVEL + side] = x[PEAK_TOP + side] * (1.0 - CLIP_TOLERANCE)
+    elif peak >= MIN_FULL_SCALE and x[PEAK_EPISODES + side] >= CLIP_EPISODES:
+        x[CLIP_LEVEL + side] = peak * (1.0 - CLIP_TOLERANCE)
+    else:
+        return False
+    x[SCALE] = x[SCALE_SAVED + 2 * side]
+    x[SCALE_VAR] = x[SCALE_SAVED + 2 * side + 1]
+    return True
 
 
 @njit
