@@ -23,8 +23,9 @@ shared/data/README.md:
   A. Szczęsna et al., ICCVG 2016, LNCS 9972:509–520): a hand-held wand whose gyro clips at
   ±7.4 rad/s in the fast trials, 100 Hz, the optical (Vicon) orientation synchronised with
   it. The optical quaternion (w first) starts at the identity, in a frame whose up direction
-  is not given: it is taken as the mean specific force over the trial turned into that frame,
-  Σ R_k·a_k (a wand that ends where it started has a mean acceleration of nearly zero), and
+  is not given: it is taken from the accelerometer wherever the stick rests (|ω| < 2 °/s,
+  | |a| − g | < 0.5 m/s²), turned into that frame, Σ R_k·a_k over those samples (over every
+  sample, the sum is off by 2.5–2.9° on the trials that turn about every axis);
   u = R_kᵀ·up is the up direction in the IMU frame; roll and pitch as for BROAD, the whole
   trial.
 
@@ -34,6 +35,7 @@ typed in.
 """
 
 import argparse
+import math
 from pathlib import Path
 import sys
 import warnings
@@ -56,6 +58,8 @@ BROAD_COLUMNS = COLUMNS + ['truth_pitch_rad', 'truth_qw', 'truth_qx', 'truth_qy'
                            'movement']
 REPOIMU_COLUMNS = COLUMNS + ['truth_pitch_rad']
 REPOIMU_HEADER_ROWS = 2   # the column groups, then their components
+REST_RATE = math.radians(2.0)   # rad/s and m/s²: at rest (VQF's rest thresholds, as the
+REST_FORCE = 0.5                # Kalman filter's): the accelerometer reads gravity alone
 
 
 def broad_table(mat: dict) -> np.ndarray:
@@ -96,10 +100,13 @@ def repoimu_table(table: np.ndarray) -> np.ndarray:
         np.column_stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
         np.column_stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
     ], axis=1)   # (N, 3, 3), rows of R(q)
-    known = np.all(np.isfinite(quat), axis=1) & np.all(np.isfinite(accel), axis=1)
-    up = np.einsum('nij,nj->i', rotation[known], accel[known])   # Σ R_k·a_k: up, optical frame
+    with np.errstate(invalid='ignore'):   # NaN rows are not at rest
+        rest = ((np.linalg.norm(gyro, axis=1) < REST_RATE)
+                & (np.abs(np.linalg.norm(accel, axis=1) - STANDARD_GRAVITY) < REST_FORCE)
+                & np.all(np.isfinite(quat), axis=1))
+    up = np.einsum('nij,nj->i', rotation[rest], accel[rest])   # Σ R_k·a_k at rest
     if not np.linalg.norm(up) > 0.0:
-        raise ValueError('its specific force sums to zero: no up direction to take')
+        raise ValueError('the stick never rests with an orientation: no up direction to take')
     up /= np.linalg.norm(up)
     ux, uy, uz = np.einsum('nji,j->in', rotation, up)   # u = R_kᵀ·up
     return np.column_stack([t - t[0], gyro, accel, np.arctan2(uy, uz),

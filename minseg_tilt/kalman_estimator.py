@@ -71,8 +71,8 @@ KALMAN_SPECS = (
          'then finds it, or nothing is taken as clipped)', 'rad/s',
          KALMAN_RANGES['gyro_full_scale']),
     Spec('gyro_clip_detection', _DEFAULTS.gyro_clip_detection, 'With gyro_full_scale 0: '
-         'take three identical readings in a row at the largest rate seen (above 125 deg/s) '
-         'as the clipping level'),
+         "find each axis side's clipping level (above 125 deg/s) from its largest reading "
+         'repeated three times, or from five flat runs at its peak entered by a leap'),
     Spec('gravity', _DEFAULTS.gravity, 'Local gravity', 'm/s^2', KALMAN_RANGES['gravity']),
 )
 

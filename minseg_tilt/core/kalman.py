@@ -74,9 +74,13 @@ the bias is not corrected on it, and the angle it missed, about (full scale·dt)
 clipped sample, is added to P_c (rad²), an uncertainty that the accelerometer, weighted by
 its noise and the disturbance power s, then works off: the pre-filter and the correction
 take at least the gain P_c/(P_c + (N_a²/dt + s)/g²) until P_c is spent. With
-gyro_full_scale = 0 (a gyro whose range is not known) the clipping level is found from the
-data: three identical readings in a row at the largest |ω| an axis has read, above 125 °/s
-(the smallest full scale MEMS gyros have), fix that axis's level. A step more than 1.5
+gyro_full_scale = 0 (a gyro whose range is not known) the clipping level of each side of
+each axis is found from the data, above 125 °/s (the smallest full scale MEMS gyros have):
+its largest reading read three times in a row exactly (a gyro that puts out raw counts),
+or its peak come back to in five flat runs within 0.5 % of it, each entered by a leap (a
+gyro that puts out calibrated rates, whose clipped readings wander: RepoIMU's T-stick);
+readings within 0.5 % of the level count as clipped from then on (the kernel's module
+says why the leap tells a clip from a swing). A step more than 1.5
 times the stream's usual one dt_n (a running median of dt) lost samples: the rate read at
 its end is integrated over all of it, and over the part not sampled a rate that changed by
 Δω across the step errs by up to |Δω|·(dt − dt_n)/2, whose square P_c takes as well.
