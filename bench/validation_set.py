@@ -1,10 +1,10 @@
 """
-Validation recordings from the public sources of ../shared/data, in its CSV format.
+Validation recordings from public datasets, in the CSV format of ../shared/data.
 
-The shared folder holds 17 recordings of two public datasets; the rest of those datasets is
-what a default tuned to the 17 has not seen. This script turns their published MATLAB files
-into recordings that ``./run bench accuracy --data DIR`` reads, with the conventions of
-shared/data/README.md:
+The shared folder holds 17 recordings of two public datasets; the rest of those datasets,
+and a third IMU's, is what a default tuned to the 17 has not seen. This script turns their
+published files into recordings that ``./run bench accuracy --data DIR`` reads, with the
+conventions of shared/data/README.md:
 
 * **BROAD** (github.com/dlaidig/broad, ``data_mat/<trial>.mat``, CC BY 4.0; D. Laidig,
   M. Caruso, A. Cereatti, T. Seel, Data 6(7):72, 2021): gyro and accelerometer as
@@ -35,7 +35,6 @@ typed in.
 """
 
 import argparse
-import math
 from pathlib import Path
 import sys
 import warnings
@@ -43,6 +42,7 @@ import warnings
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from minseg_tilt.core.kalman import KalmanParams  # noqa: E402
 from minseg_tilt.core.scaling import STANDARD_GRAVITY  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.io  # noqa: E402
@@ -58,8 +58,9 @@ BROAD_COLUMNS = COLUMNS + ['truth_pitch_rad', 'truth_qw', 'truth_qx', 'truth_qy'
                            'movement']
 REPOIMU_COLUMNS = COLUMNS + ['truth_pitch_rad']
 REPOIMU_HEADER_ROWS = 2   # the column groups, then their components
-REST_RATE = math.radians(2.0)   # rad/s and m/s²: at rest (VQF's rest thresholds, as the
-REST_FORCE = 0.5                # Kalman filter's): the accelerometer reads gravity alone
+# at rest (the Kalman filter's rest thresholds, VQF's): the accelerometer reads gravity alone
+REST_RATE = KalmanParams().rest_gyro_threshold    # rad/s
+REST_FORCE = KalmanParams().rest_accel_threshold  # m/s²
 
 
 def broad_table(mat: dict) -> np.ndarray:
@@ -87,7 +88,8 @@ def repoimu_table(table: np.ndarray) -> np.ndarray:
     Return the rows of REPOIMU_COLUMNS for one RepoIMU trial (its numeric rows).
 
     The columns: time s, the optical quaternion w, x, y, z (IMU to the optical frame),
-    accelerometer (3) m/s², gyro (3) rad/s, magnetometer (3). t s from the first row.
+    accelerometer (3) m/s², gyro (3) rad/s, magnetometer (3, not used). t s from the first
+    row.
     """
     t, quat, accel, gyro = table[:, 0], table[:, 1:5], table[:, 5:8], table[:, 8:11]
     size = np.linalg.norm(quat, axis=1, keepdims=True)

@@ -530,7 +530,7 @@ def flat(level):
     return level * np.array([0.999, 0.998, 0.9985])
 
 
-CREEP = 3.0 * 1.003 ** np.arange(101)   # 3.0 → 4.05 rad/s by 0.3 % a sample
+CREEP = 3.0 * 1.003 ** np.arange(97)   # 3.0 → 4.0 rad/s by 0.3 % a sample
 
 
 @pytest.mark.parametrize('case, runs, clips', [

@@ -430,7 +430,7 @@ def test_the_clipping_level_is_found_over_the_whole_recording_for_both_passes():
     omega[1500:1504] = 4.0           # now it reads its largest |ω| four times in a row
     gyro = np.column_stack([np.zeros(n), omega, np.zeros(n)])
     found = smoother.recording_clip_level(gyro, params)
-    level = 4.0 * (1.0 - kernel.CLIP_TOLERANCE)   # readings within 0.5 % of it are clipped
+    level = 4.0 * (1.0 - kernel.CLIP_TOLERANCE)   # 0.5 % below the peak: clipped from there
     assert found.gyro_full_scale * SATURATION_FRACTION == pytest.approx(level, rel=1e-12)
     assert found.gyro_full_scale * SATURATION_FRACTION <= level
     assert not found.gyro_clip_detection

@@ -79,8 +79,8 @@ each axis is found from the data, above 125 °/s (the smallest full scale MEMS g
 its largest reading read three times in a row exactly (a gyro that puts out raw counts),
 or its peak come back to in five flat runs within 0.5 % of it, each entered by a leap (a
 gyro that puts out calibrated rates, whose clipped readings wander: RepoIMU's T-stick);
-readings within 0.5 % of the level count as clipped from then on (the kernel's module
-says why the leap tells a clip from a swing). A step more than 1.5
+the level is 0.5 % below that peak, and readings from there on count as clipped (the
+kernel's module says why the leap tells a clip from a swing). A step more than 1.5
 times the stream's usual one dt_n (a running median of dt) lost samples: the rate read at
 its end is integrated over all of it, and over the part not sampled a rate that changed by
 Δω across the step errs by up to |Δω|·(dt − dt_n)/2, whose square P_c takes as well.
@@ -111,7 +111,8 @@ so before the first rest, while the bias is learned from motion, m waits T_b
 (bias_follow_time; with T_b = 0, for a rest). A clipped sample resets J and teaches
 nothing, the angle P_c a clip left unknown counts as noise in m's update, and a clipping
 level found from the data restores m and P_m to what they were before the readings that
-revealed it. What it learns is the gyro's scale against the
+revealed it (the side's first flat run, at any peak), in every side's snapshot taken since.
+What it learns is the gyro's scale against the
 accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
 +2.5 % on pitch_slow (1.33° → 0.84°) but −0.84 % on roll_slow, where the accelerometer's own
 angle reads 2 % short of the encoder (0.64° → 0.92°).

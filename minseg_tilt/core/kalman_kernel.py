@@ -61,12 +61,14 @@ SCALE = 102         # m: the learned gyro scale-factor error: the rate is (1 + m
 J_U = 103           # (3) ∂u/∂m, in g
 J_F = 106           # (3) ∂f/∂m, in g
 SCALE_VAR = 109     # P_m: what is not known of m (its variance)
-# (6 × 2) per side, m and P_m before its peak's first run: a clip found there undoes what
-# the readings that revealed it, taken as read, taught m
+# (6 × 2) per side, m and P_m before its first flat run: a clip found there undoes what the
+# readings that revealed it, taken as read, taught m
 SCALE_SAVED = 110
 LAST_RATE = 122     # (3) rad/s, the rate read at the previous sample
 NOMINAL_STEP = 125  # s, the stream's usual step, a running median of dt (0 = none yet)
-STATE_SIZE = 126
+SAVED_AT = 126      # (6) s, the clock when each side's m was saved
+FLAT_RUNS = 132     # (6) flat runs each side has had since then, at any peak
+STATE_SIZE = 138
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
@@ -86,13 +88,13 @@ EXPANSION_RANGE = 1e-4
 # A clip is entered by a leap and then stays flat; the rounded top of a smooth peak,
 # sampled anywhere, is entered by at most three times its steps within (a parabola), so a
 # swing that comes back to one peak rate again and again is no clip. (No false level on
-# any BROAD or Song trial, up to 18 rad/s at 286 Hz.) Readings within CLIP_TOLERANCE of
-# the level count as clipped from then on.
+# any BROAD or Song trial, up to 18 rad/s at 286 Hz.) The level is CLIP_TOLERANCE below
+# the peak it was found at; readings from there on count as clipped.
 CLIP_RUN = 3
-CLIP_TOLERANCE = 5e-3
-EPISODE_RUN = 3
-CLIP_STEEPNESS = 4.0
-CLIP_EPISODES = 5
+CLIP_TOLERANCE = 5e-3   # fraction of the peak
+EPISODE_RUN = 3         # readings
+CLIP_STEEPNESS = 4.0    # entry step / largest step within
+CLIP_EPISODES = 5       # flat runs
 SIDES = 6
 MIN_FULL_SCALE = 2.18   # rad/s = 125 °/s
 # The learned scale m stays within 3 σ_s (the gyro's tolerance and the accelerometer's,
@@ -447,7 +449,8 @@ def _clipped(x, side: int, value: float, previous: float, ok: bool) -> bool:
 
     ``previous`` is the axis's reading before it, the same way round; ``ok`` is False on a
     seed, whose previous reading is none (a run starting there was not seen entered). A
-    level found restores m and P_m to what they were before the first run at its peak.
+    level found restores m and P_m to what they were before the side's first flat run (or
+    the run, or new peak, that revealed it, if it had none).
     """
     level = x[CLIP_LEVEL + side]
     if level > 0.0:
@@ -461,6 +464,8 @@ def _clipped(x, side: int, value: float, previous: float, ok: bool) -> bool:
     else:
         x[PEAK_SAME + side] = 0.0
     peak = x[PEAK + side]
+    if not ok:
+        x[PEAK_RUN + side] = 0.0   # a run does not go on across a gap
     if value > peak * (1.0 + CLIP_TOLERANCE):   # a new peak: the count starts afresh
         x[PEAK + side] = peak = value
         x[PEAK_RUN + side] = 1.0
@@ -470,8 +475,7 @@ def _clipped(x, side: int, value: float, previous: float, ok: bool) -> bool:
         _save_scale(x, side)
     elif value >= peak * (1.0 - CLIP_TOLERANCE):   # at the peak
         if x[PEAK_RUN + side] == 0.0:   # a run back at the peak
-            if x[PEAK_EPISODES + side] == 0.0:
-                _save_scale(x, side)
+            _save_scale(x, side)
             x[PEAK_ENTRY + side] = step
             x[PEAK_STEP + side] = 0.0
         else:
@@ -480,6 +484,7 @@ def _clipped(x, side: int, value: float, previous: float, ok: bool) -> bool:
         if (x[PEAK_RUN + side] == EPISODE_RUN
                 and x[PEAK_ENTRY + side] > CLIP_STEEPNESS * x[PEAK_STEP + side]):
             x[PEAK_EPISODES + side] += 1.0
+            x[FLAT_RUNS + side] += 1.0
     else:
         x[PEAK_RUN + side] = 0.0
     if x[PEAK_TOP + side] >= MIN_FULL_SCALE and x[PEAK_SAME + side] >= CLIP_RUN:
@@ -488,16 +493,34 @@ def _clipped(x, side: int, value: float, previous: float, ok: bool) -> bool:
         x[CLIP_LEVEL + side] = peak * (1.0 - CLIP_TOLERANCE)
     else:
         return False
-    x[SCALE] = x[SCALE_SAVED + 2 * side]
-    x[SCALE_VAR] = x[SCALE_SAVED + 2 * side + 1]
+    _restore_scale(x, side)
     return True
 
 
 @njit
 def _save_scale(x, side: int) -> None:
-    """Keep m and P_m in the side's snapshot."""
-    x[SCALE_SAVED + 2 * side] = x[SCALE]
-    x[SCALE_SAVED + 2 * side + 1] = x[SCALE_VAR]
+    """Keep m and P_m in the side's snapshot, unless a flat run came since the last one."""
+    if x[FLAT_RUNS + side] == 0.0:
+        x[SCALE_SAVED + 2 * side] = x[SCALE]
+        x[SCALE_SAVED + 2 * side + 1] = x[SCALE_VAR]
+        x[SAVED_AT + side] = x[CLOCK]
+
+
+@njit
+def _restore_scale(x, side: int) -> None:
+    """
+    Restore m and P_m from the side's snapshot, and pass it to every later snapshot.
+
+    The other sides of a motion that clips read its clipped turns too: a snapshot they took
+    after this one holds what those readings taught m.
+    """
+    m, variance = x[SCALE_SAVED + 2 * side], x[SCALE_SAVED + 2 * side + 1]
+    saved = x[SAVED_AT + side]
+    x[SCALE], x[SCALE_VAR] = m, variance
+    for other in range(SIDES):
+        if x[SAVED_AT + other] > saved:
+            x[SCALE_SAVED + 2 * other], x[SCALE_SAVED + 2 * other + 1] = m, variance
+            x[SAVED_AT + other] = saved
 
 
 @njit

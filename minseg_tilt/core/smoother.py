@@ -568,8 +568,8 @@ def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams
 
     With ``gyro_full_scale`` 0 the causal filter finds a clipping level as it goes, per side
     of each axis (:func:`minseg_tilt.core.kalman_kernel._clipped`): its largest reading so
-    far read three times in a row, or come back to in five flat runs within 0.5 % of it,
-    each entered by a leap, above 125 °/s.
+    far read three times in a row, or its peak come back to in five flat runs within 0.5 %
+    of it, each entered by a leap, above 125 °/s.
     So far is not the whole recording, and the time-reversed pass has a different past:
     three equal readings at the peak of its first seconds would clip a gyro that never
     clipped (BROAD 32). Both passes take the rule over the whole recording instead: a side
