@@ -501,6 +501,23 @@ def test_a_calibrated_gyro_clipping_at_a_level_of_each_side_is_found_from_its_fl
         t, ignored, angle, 12.0, t[-1])
 
 
+def test_a_level_found_on_one_side_undoes_what_both_sides_clips_taught_the_scale():
+    # every flick clips +x on the way out and −x on the way back: before the levels are
+    # found, each clip read as the rate teaches m the turn it missed (blind, m runs to its
+    # 3 σ_s bound); each side's level restores m from before its first flat run, and the
+    # side found first passes that to the other's snapshot, taken after it
+    t, gyro, accel, _ = flicks()
+    learned = []
+    for detection in (True, False):
+        f = TiltKalman(KalmanParams(gyro_full_scale=0.0, gyro_clip_detection=detection))
+        for sample in zip(t, gyro, accel):
+            f.update(*sample)
+        learned.append(f.gyro_scale)
+    found, blind = learned
+    assert blind == pytest.approx(3.0 * KalmanParams().gyro_scale_error)
+    assert abs(found) < KalmanParams().gyro_scale_error
+
+
 @pytest.mark.parametrize('rate', [100.0, 286.0])
 def test_a_swing_that_comes_back_to_one_peak_rate_again_and_again_is_not_clipping(rate):
     # a machine's swing: ±4 rad/s at 1 Hz, every peak alike to far better than 0.5 %: their
