@@ -501,6 +501,17 @@ def test_a_calibrated_gyro_clipping_at_a_level_of_each_side_is_found_from_its_fl
         t, ignored, angle, 12.0, t[-1])
 
 
+def test_flat_runs_below_any_full_scale_leave_the_scale_snapshot_free():
+    # a steady 1 rad/s, entered by a leap, is a flat run, but no gyro clips there: the
+    # snapshot a later clip would restore is still taken at the next new peak (3.1 s)
+    t, gyro = readings(400, [(10, flat(1.0)), (310, flat(5.0))])
+    accel = np.tile([0.0, 0.0, G], (len(t), 1))
+    f = TiltKalman(KalmanParams(gyro_full_scale=0.0))
+    for sample in zip(t, gyro, accel):
+        f.update(*sample)
+    assert f._state[kernel.SAVED_AT] == pytest.approx(3.1)
+
+
 def test_a_level_found_on_one_side_undoes_what_both_sides_clips_taught_the_scale():
     # every flick clips +x on the way out and −x on the way back: before the levels are
     # found, each clip read as the rate teaches m the turn it missed (blind, m runs to its

@@ -111,7 +111,8 @@ so before the first rest, while the bias is learned from motion, m waits T_b
 (bias_follow_time; with T_b = 0, for a rest). A clipped sample resets J and teaches
 nothing, the angle P_c a clip left unknown counts as noise in m's update, and a clipping
 level found from the data restores m and P_m to what they were before the readings that
-revealed it (the side's first flat run, at any peak), in every side's snapshot taken since.
+revealed it (the side's first flat run at a peak of 125 °/s or more), in every side's
+snapshot taken since.
 What it learns is the gyro's scale against the
 accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
 +2.5 % on pitch_slow (1.33° → 0.84°) but −0.84 % on roll_slow, where the accelerometer's own

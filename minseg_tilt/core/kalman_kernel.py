@@ -61,13 +61,13 @@ SCALE = 102         # m: the learned gyro scale-factor error: the rate is (1 + m
 J_U = 103           # (3) ∂u/∂m, in g
 J_F = 106           # (3) ∂f/∂m, in g
 SCALE_VAR = 109     # P_m: what is not known of m (its variance)
-# (6 × 2) per side, m and P_m before its first flat run: a clip found there undoes what the
-# readings that revealed it, taken as read, taught m
+# (6 × 2) per side, m and P_m before its first flat run at a peak ≥ 125 °/s: a clip found
+# there undoes what the readings that revealed it, taken as read, taught m
 SCALE_SAVED = 110
 LAST_RATE = 122     # (3) rad/s, the rate read at the previous sample
 NOMINAL_STEP = 125  # s, the stream's usual step, a running median of dt (0 = none yet)
 SAVED_AT = 126      # (6) s, the clock when each side's m was saved
-FLAT_RUNS = 132     # (6) flat runs each side has had since then, at any peak
+FLAT_RUNS = 132     # (6) flat runs each side has had since then, at any peak ≥ 125 °/s
 STATE_SIZE = 138
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
@@ -449,8 +449,8 @@ def _clipped(x, side: int, value: float, previous: float, ok: bool) -> bool:
 
     ``previous`` is the axis's reading before it, the same way round; ``ok`` is False on a
     seed, whose previous reading is none (a run starting there was not seen entered). A
-    level found restores m and P_m to what they were before the side's first flat run (or
-    the run, or new peak, that revealed it, if it had none).
+    level found restores m and P_m to what they were before the side's first flat run at a
+    peak of 125 °/s or more (or the run, or new peak, that revealed it, if it had none).
     """
     level = x[CLIP_LEVEL + side]
     if level > 0.0:
@@ -484,7 +484,8 @@ def _clipped(x, side: int, value: float, previous: float, ok: bool) -> bool:
         if (x[PEAK_RUN + side] == EPISODE_RUN
                 and x[PEAK_ENTRY + side] > CLIP_STEEPNESS * x[PEAK_STEP + side]):
             x[PEAK_EPISODES + side] += 1.0
-            x[FLAT_RUNS + side] += 1.0
+            if peak >= MIN_FULL_SCALE:   # a run that could be a clip: m is kept from before it
+                x[FLAT_RUNS + side] += 1.0
     else:
         x[PEAK_RUN + side] = 0.0
     if x[PEAK_TOP + side] >= MIN_FULL_SCALE and x[PEAK_SAME + side] >= CLIP_RUN:
