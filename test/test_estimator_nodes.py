@@ -50,14 +50,25 @@ def sweep(n: int = 60, rate: float = 50.0):
     return messages
 
 
-def send(ros, messages, received, expected_count, timeout=10.0):
+def send(ros, messages, received, expected_count, resend_after=2.0, tries=5):
+    """
+    Publish messages one at a time, each once its predecessor's estimate is in.
+
+    The sensor stream is best effort (IMU_QOS), the estimates reliable (TILT_QOS): a sample
+    whose estimate has not come after resend_after s was lost on the way in, and is sent
+    again, up to tries times (a loaded machine drops one now and then; one that did arrive
+    late is skipped when sent again, its stamp not advancing).
+    """
     pub = ros.publisher(Imu, 'imu/data_raw')
     assert wait_for(lambda: pub.get_subscription_count() > 0)
     for msg in messages:
-        pub.publish(msg)
-        # one at a time, so the best-effort stream cannot drop a sample under load
         count = len(received) + 1
-        assert wait_for(lambda: len(received) >= count, timeout), 'no output for a sample'
+        for _ in range(tries):
+            pub.publish(msg)
+            if wait_for(lambda: len(received) >= count, resend_after):
+                break
+        else:
+            raise AssertionError(f'no output for a sample in {tries} tries')
     assert len(received) == expected_count
 
 
