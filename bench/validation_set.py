@@ -47,6 +47,7 @@ from minseg_tilt.core.scaling import STANDARD_GRAVITY  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.io  # noqa: E402
 from scipy.io.matlab import MatReadError  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
 
 SONG_AXES = {   # raw IMU axes → the CSV's, tilt axis x
     'roll': np.diag([1.0, -1.0, -1.0]),
@@ -92,20 +93,15 @@ def repoimu_table(table: np.ndarray) -> np.ndarray:
     row.
     """
     t, quat, accel, gyro = table[:, 0], table[:, 1:5], table[:, 5:8], table[:, 8:11]
-    size = np.linalg.norm(quat, axis=1, keepdims=True)
-    if not np.any(size > 0.0):   # TStick_Test01_Static: zeros, no optical orientation
+    known = np.linalg.norm(quat, axis=1) > 0.0   # a zero quaternion: no orientation there
+    if not np.any(known):   # TStick_Test01_Static: zeros, no optical orientation
         raise ValueError('it holds no optical orientation (every quaternion is zero)')
-    quat = np.where(size > 0.0, quat, np.nan) / np.where(size > 0.0, size, 1.0)
-    w, x, y, z = quat.T
-    rotation = np.stack([
-        np.column_stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-        np.column_stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-        np.column_stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
-    ], axis=1)   # (N, 3, 3), rows of R(q)
+    rotation = np.full((len(t), 3, 3), np.nan)   # R(q), IMU to optical frame
+    rotation[known] = Rotation.from_quat(quat[known], scalar_first=True).as_matrix()
     with np.errstate(invalid='ignore'):   # NaN rows are not at rest
         rest = ((np.linalg.norm(gyro, axis=1) < REST_RATE)
                 & (np.abs(np.linalg.norm(accel, axis=1) - STANDARD_GRAVITY) < REST_FORCE)
-                & np.all(np.isfinite(quat), axis=1))
+                & known)
     up = np.einsum('nij,nj->i', rotation[rest], accel[rest])   # Σ R_k·a_k at rest
     if not np.linalg.norm(up) > 0.0:
         raise ValueError('the stick never rests with an orientation: no up direction to take')
