@@ -431,6 +431,49 @@ def test_a_stream_back_at_another_rate_or_retuned_to_another_step_loses_no_sampl
     assert max(unknown) == 0.0
 
 
+def test_a_seed_after_a_gap_forgets_the_angle_a_clip_before_it_left_unknown():
+    t, gyro, accel, _ = clipped_turn(n=130, start=0.95)
+    # a gap of 2 s, then 3 s still at a new tilt: the seed knows nothing of the turn before
+    t = np.r_[t, 3.3 + np.arange(300) / 100.0]
+    gyro = np.r_[gyro, np.zeros((300, 3))]
+    accel = np.r_[accel, np.tile([0.0, G * math.sin(0.3), G * math.cos(0.3)], (300, 1))]
+    f = TiltKalman(KalmanParams())
+    for sample in zip(t[:130], gyro[:130], accel[:130]):
+        f.update(*sample)
+    assert f._state[kernel.CLIP_VAR] > 0.0
+    assert f.update(t[130], gyro[130], accel[130]) is None   # held: it may be a glitch
+    f.update(t[131], gyro[131], accel[131])                  # the seed
+    assert f._state[kernel.CLIP_VAR] == 0.0
+
+
+@pytest.mark.parametrize('sample_time', [8.0, 10.0])
+def test_a_fixed_step_of_seconds_keeps_the_angle_and_bias_loop_stable(sample_time):
+    # a slow sway with a 0.01 rad/s bias, one sample every 8 or 10 s: k₂·dt² alone would
+    # be 3.2 or 5, beyond the loop's stability, and the bias ran off to 50–116 rad/s
+    n = 200
+    t = np.arange(n) * sample_time
+    angle = 0.8 * np.sin(2 * math.pi * t / 300.0)
+    rate = 0.8 * 2 * math.pi / 300.0 * np.cos(2 * math.pi * t / 300.0)
+    gyro = np.column_stack([rate + 0.01, np.zeros(n), np.zeros(n)])
+    accel = np.column_stack([np.zeros(n), G * np.sin(angle), G * np.cos(angle)])
+    params = KalmanParams(sample_time=sample_time, scale_correlation_time=0.0,
+                          accel_lowpass_time=0.0, rest_gyro_threshold=0.0)
+    estimate, bias = TiltKalman.batch_states(t, gyro, accel, params)
+    assert np.max(np.abs(estimate - angle)) < math.radians(1.0)
+    assert np.max(np.abs(bias[:, 0])) < 0.05
+
+
+def test_the_bias_gain_is_the_continuous_one_at_usual_rates_and_bounded_at_long_steps():
+    c = coefficients(KalmanParams())
+    k2 = math.sqrt(KalmanParams().gyro_bias_walk ** 2
+                   / (KalmanParams().accel_noise_density / G) ** 2)
+    assert gains(0.01, 0.0, False, 1e9, c)[1] == pytest.approx(k2 * 0.01, rel=1e-12)
+    angle, bias, _ = gains(8.0, 0.0, False, 1e9, c)
+    # the bias gain a discrete steady state pairs with the angle gain (Kalata 1984)
+    assert bias * 8.0 == pytest.approx(2 * (2 - angle) - 4 * math.sqrt(1 - angle), rel=1e-12)
+    assert bias * 8.0 < 4.0 - 2.0 * angle < k2 * 8.0 ** 2   # stable where k₂·dt² is not
+
+
 def test_a_clipped_turn_teaches_no_gyro_scale():
     # the turn at 3 s, once a rest has measured the bias (before it m would not learn)
     t, gyro, accel, _ = clipped_turn(n=900, start=3.0)

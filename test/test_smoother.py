@@ -417,6 +417,38 @@ def test_flat_runs_entered_by_a_leap_give_the_level_and_a_swings_rounded_tops_no
         5.0 * (1.0 - kernel.CLIP_TOLERANCE), rel=2e-3)
 
 
+def test_calibrated_clipped_readings_that_wander_past_the_first_peak_give_the_kernels_level():
+    # five leap-entered flat runs between 4.99 and 5.02 rad/s: the kernel's peak is the first
+    # 5.00 (5.02 is within 0.5 % of it), and so is the smoother's
+    n = 500
+    reading = np.zeros(n)
+    runs = [[5.00, 4.990, 4.995], [4.995, 5.000, 4.990], [5.02, 5.01, 5.00],
+            [4.99, 5.00, 4.995], [5.00, 4.995, 4.990]]
+    for k, run in enumerate(runs):
+        reading[40 * k + 10:40 * k + 13] = run
+    gyro = np.column_stack([reading, np.zeros(n), np.zeros(n)])
+    f = TiltKalman(KalmanParams(gyro_full_scale=0.0))
+    for sample in zip(np.arange(n) / 100.0, gyro, np.tile([0.0, 0.0, 9.81], (n, 1))):
+        f.update(*sample)
+    assert f._state[kernel.CLIP_LEVEL] == pytest.approx(5.0 * (1.0 - kernel.CLIP_TOLERANCE))
+    assert smoother._side_clip_level(reading) == f._state[kernel.CLIP_LEVEL]
+
+
+def test_a_stream_back_at_another_rate_after_a_gap_loses_no_samples_in_the_smoother():
+    # 10 s at 100 Hz, a gap both passes restart after, 10 s at 50 Hz: the causal filter's
+    # usual step starts afresh there, so no 20 ms step counts as one that lost samples
+    t = np.r_[np.arange(1000) * 0.01, 11.0 + np.arange(500) * 0.02]
+    gyro = np.zeros((len(t), 3))
+    gyro[:, 0] = 3.0 * np.sin(math.pi * t) + (-1.0) ** np.arange(len(t))
+    seed, _, dt = smoother._stretches(t, KalmanParams())
+    assert seed[1000]
+    assert np.all(smoother._unread_turn(gyro, dt, seed) == 0.0)
+    t[1200:] += 0.04   # two samples lost at 50 Hz: now that step is
+    seed, _, dt = smoother._stretches(t, KalmanParams())
+    missed = smoother._unread_turn(gyro, dt, seed)
+    assert np.flatnonzero(missed).tolist() == [1200]
+
+
 def test_the_clipping_level_is_found_over_the_whole_recording_for_both_passes():
     rate, n = 100.0, 2000
     t = np.arange(n) / rate

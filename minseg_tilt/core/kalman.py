@@ -64,9 +64,13 @@ sample from the physical noise figures (continuous-time power spectral densities
   time T_d (s); T_d = 0 (the default: the benchmark shows the gating costs accuracy on
   every disturbed recording) keeps the accelerometer weight constant;
 
-k₁ = √(q_g/r + 2√(q_b/r)), k₂ = √(q_b/r) (1/s and 1/s²), g₁ = 1 − exp(−k₁·dt), g₂ = k₂·dt.
+k₁ = √(q_g/r + 2√(q_b/r)), k₂ = √(q_b/r) (1/s and 1/s²), g₁ = 1 − exp(−k₁·dt), g₂ = k₂·dt,
+with g₂·dt at most 2(2 − g₁) − 4√(1 − g₁), the bias gain a discrete steady state pairs with
+g₁ (Kalata 1984): the same at usual rates, but stable at any step (k₂·dt alone breaks the
+loop beyond steps of about 6 s with the defaults).
 After a seed, until these take over, the growing-memory gains of an unknown constant angle
-and bias are used (what a Kalman filter with an unbounded initial covariance does).
+and bias are used (what a Kalman filter with an unbounded initial covariance does). A seed
+also forgets P_c (below): the angle a clip left unknown before a gap is not the seed's.
 A sample with a gyro axis at its full scale (Task 7) carries an unknown rate, at least
 the full scale: it is integrated as read (the best lower bound; restarting from the raw
 accelerometer, as this filter did before, costs far more in the shaking that clips a gyro),

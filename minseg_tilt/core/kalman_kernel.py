@@ -183,6 +183,10 @@ def memory_gains(angle: float, bias: float, reference: float, weight: float, cou
     memory = n * (n + 1.0)
     angle = min(max(angle, weight * 2.0 * (2.0 * n - 1.0) / memory), 1.0)
     bias = 0.0 if saturated else max(bias, weight * 6.0 / (memory * dt))
+    # g₂·dt is at most what the discrete steady state pairs with the angle gain g₁,
+    # 2(2 − g₁) − 4√(1 − g₁) (Kalata 1984): k₂dt to first order in dt, but a loop that stays
+    # stable at any step (k₂dt alone breaks it beyond dt ≈ 6 s with the defaults)
+    bias = min(bias, (2.0 * (2.0 - angle) - 4.0 * math.sqrt(1.0 - angle)) / dt)
     return angle, bias, max(reference, weight / n)
 
 
@@ -319,7 +323,7 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     # a clipped rate (Task 7) is a lower bound: it is integrated as read, and the angle it
     # missed, of the order of the full scale times the step, is not known until the
     # accelerometer tells it (P_c, with the accelerometer's noise and the disturbance power)
-    clip_var = x[CLIP_VAR]
+    clip_var = x[CLIP_VAR] if ok else 0.0   # a seed knows nothing of the turn before it
     if saturated:
         clip_var += (level * dt) ** 2
     # a step that lost samples integrates the rate read at its end over the whole of it:
@@ -327,17 +331,10 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     # errs by up to |Δω|·Δ/2 (linear in between); that angle is not known either
     # (the Song logger's 15–44 ms gaps in 150–450 °/s sweeps)
     if ok:
-        nominal = x[NOMINAL_STEP]
-        if nominal == 0.0:
-            nominal = dt
-        elif dt > LOST_STEP * nominal:
-            change = ((gx - x[LAST_RATE]) ** 2 + (gy - x[LAST_RATE + 1]) ** 2
-                      + (gz - x[LAST_RATE + 2]) ** 2)
-            clip_var += 0.25 * change * (dt - nominal) ** 2
-            nominal *= 1.0 + NOMINAL_STEP_RATE
-        else:
-            nominal *= 1.0 + NOMINAL_STEP_RATE if dt > nominal else 1.0 - NOMINAL_STEP_RATE
-        x[NOMINAL_STEP] = nominal
+        change = ((gx - x[LAST_RATE]) ** 2 + (gy - x[LAST_RATE + 1]) ** 2
+                  + (gz - x[LAST_RATE + 2]) ** 2)
+        unread, x[NOMINAL_STEP] = unread_turn(x[NOMINAL_STEP], dt, change)
+        clip_var += unread
     else:
         x[NOMINAL_STEP] = 0.0   # a seed: the stream may come back at another rate
     x[LAST_RATE], x[LAST_RATE + 1], x[LAST_RATE + 2] = gx, gy, gz
@@ -440,6 +437,24 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     x[U], x[U + 1], x[U + 2] = ux, uy, uz
     x[B], x[B + 1], x[B + 2] = bx, by, bz
     return math.atan2(uy, uz)
+
+
+@njit
+def unread_turn(nominal: float, dt: float, change: float) -> tuple[float, float]:
+    """
+    Return the variance (rad²) of the turn a step dt (s) left unread, and the new usual step.
+
+    ``nominal`` is the usual step dt_n so far (s; 0 on the first step after a seed, which
+    then sets it), ``change`` |Δω|² (rad²/s²) the squared change of the rate across the
+    step. A step more than LOST_STEP usual ones long lost samples: a rate that changed
+    linearly in between errs over the part not sampled by up to |Δω|·(dt − dt_n)/2. dt_n is
+    a running median: it moves by NOMINAL_STEP_RATE of itself towards each new dt.
+    """
+    if nominal == 0.0:
+        return 0.0, dt
+    if dt > LOST_STEP * nominal:
+        return 0.25 * change * (dt - nominal) ** 2, nominal * (1.0 + NOMINAL_STEP_RATE)
+    return 0.0, nominal * (1.0 + NOMINAL_STEP_RATE if dt > nominal else 1.0 - NOMINAL_STEP_RATE)
 
 
 @njit

@@ -292,7 +292,7 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     power = _window_mean(excess, np.ones(len(kept)),
                          max(1, int(round(0.5 * p.disturbance_window / float(np.median(dt))))))
     accel_var = (p.accel_noise_density ** 2 / dt + power) / p.gravity ** 2
-    missed = np.where(clipped_f, (p.gyro_full_scale * dt) ** 2, 0.0) + _unread_turn(rate, dt)
+    missed = np.where(clipped_f, (p.gyro_full_scale * dt) ** 2, 0.0) + _unread_turn(rate, dt, seed)
     tilt_kept = zero_phase_tilt(rate - bias, a - offsets, dt, seed, p, missed, accel_var)
     _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, (rate - bias)[:, 0], dt,
             p)
@@ -548,18 +548,26 @@ def _path(rate, signal, dt, restart, missed, accel_var, k1, k2, lowpass_time, ba
             out_y[i, j], out_z[i, j] = y[j], direction * z[j]
 
 
-def _unread_turn(rate: np.ndarray, dt: np.ndarray) -> np.ndarray:
+@njit
+def _unread_turn(rate, dt, seed) -> np.ndarray:
     """
     Return the variance (rad²) of the turn each step's lost samples left unread.
 
-    The causal filter's rule: a rate (N, 3) rad/s that changed by Δω across a step dt (N,) s
-    more than kernel.LOST_STEP usual steps dt_n long errs by up to |Δω|·(dt − dt_n)/2;
-    offline, dt_n is the median step.
+    The causal filter's rule (:func:`minseg_tilt.core.kalman_kernel.unread_turn`), with its
+    running usual step started afresh at each seed (``seed`` (N,) True where a stretch
+    starts): a rate (N, 3) rad/s that changed by Δω across a step dt (N,) s more than
+    kernel.LOST_STEP usual steps long errs by up to |Δω|·(dt − dt_n)/2.
     """
-    change = np.zeros(len(dt))
-    change[1:] = np.sum(np.diff(rate, axis=0) ** 2, axis=1)
-    usual = float(np.median(dt))
-    return np.where(dt > kernel.LOST_STEP * usual, 0.25 * change * (dt - usual) ** 2, 0.0)
+    missed = np.zeros(len(dt))
+    nominal = 0.0
+    for i in range(len(dt)):
+        if i == 0 or seed[i]:
+            nominal = 0.0
+            continue
+        change = ((rate[i, 0] - rate[i - 1, 0]) ** 2 + (rate[i, 1] - rate[i - 1, 1]) ** 2
+                  + (rate[i, 2] - rate[i - 1, 2]) ** 2)
+        missed[i], nominal = kernel.unread_turn(nominal, dt[i], change)
+    return missed
 
 
 def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams:
@@ -573,9 +581,9 @@ def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams
     So far is not the whole recording, and the time-reversed pass has a different past:
     three equal readings at the peak of its first seconds would clip a gyro that never
     clipped (BROAD 32). Both passes take the rule over the whole recording instead: a side
-    clips just below its largest reading if the rule holds for it there; the lowest such
-    level is the full scale (one level for every side: the passes test |ω|), and without
-    one the gyro never clips.
+    clips just below its peak if the rule holds for it there (:func:`_side_clip_level`);
+    the lowest such level is the full scale (one level for every side: the passes test
+    |ω|), and without one the gyro never clips.
     """
     if params.gyro_full_scale > 0.0 or not params.gyro_clip_detection:
         return params
@@ -591,17 +599,26 @@ def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams
 
 
 def _side_clip_level(reading: np.ndarray) -> float:
-    """Return the clipping level (rad/s) of one side's readings (N,), or 0 if it never clips."""
-    peak = float(np.max(reading, initial=0.0))
-    if peak < kernel.MIN_FULL_SCALE:
+    """
+    Return the clipping level (rad/s) of one side's readings (N,), or 0 if it never clips.
+
+    The kernel's two rules over the whole recording: the largest reading read
+    kernel.CLIP_RUN times in a row, or flat runs at the peak, the peak being the kernel's
+    (the last reading that passed the peak before it by more than kernel.CLIP_TOLERANCE).
+    """
+    top = float(np.max(reading, initial=0.0))
+    if top < kernel.MIN_FULL_SCALE:
         return 0.0
-    level = peak * (1.0 - kernel.CLIP_TOLERANCE)
 
     def runs(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         edges = np.flatnonzero(np.diff(np.concatenate([[0], flags.astype(np.int8), [0]])))
         return edges[::2], edges[1::2] - edges[::2]
-    if np.any(runs(reading == peak)[1] >= kernel.CLIP_RUN):
-        return level
+    if np.any(runs(reading == top)[1] >= kernel.CLIP_RUN):
+        return top * (1.0 - kernel.CLIP_TOLERANCE)
+    peak = _ratchet_peak(reading)
+    if peak < kernel.MIN_FULL_SCALE:
+        return 0.0
+    level = peak * (1.0 - kernel.CLIP_TOLERANCE)
     episodes = 0
     for start, length in zip(*runs(reading >= level)):
         if start == 0 or length < kernel.EPISODE_RUN:
@@ -610,6 +627,16 @@ def _side_clip_level(reading: np.ndarray) -> float:
         within = np.max(np.abs(np.diff(reading[start:start + kernel.EPISODE_RUN])))
         episodes += entry > kernel.CLIP_STEEPNESS * within
     return level if episodes >= kernel.CLIP_EPISODES else 0.0
+
+
+@njit
+def _ratchet_peak(reading) -> float:
+    """Return the kernel's peak of readings (N,): one past it by CLIP_TOLERANCE is the new one."""
+    peak = 0.0
+    for value in reading:
+        if value > peak * (1.0 + kernel.CLIP_TOLERANCE):
+            peak = value
+    return peak
 
 
 def _drift_variances(ahead: PassRun, behind: PassRun, rate: np.ndarray, both: np.ndarray,
