@@ -464,6 +464,13 @@ def test_a_fixed_step_of_seconds_keeps_the_angle_and_bias_loop_stable(sample_tim
 
 
 def test_the_bias_gain_is_the_continuous_one_at_usual_rates_and_bounded_at_long_steps():
+    # weighted down by a disturbance, the growing-memory gains are left as they are
+    disturbed = coefficients(KalmanParams(accel_disturbance_time=0.1))
+    n, power = 10.0, 1.0
+    noise = KalmanParams().accel_noise_density ** 2
+    weight = noise / (noise + 0.1 * (power - noise / 0.01))
+    assert gains(0.01, power, False, n, disturbed)[1] == pytest.approx(
+        weight * 6.0 / (n * (n + 1.0) * 0.01), rel=1e-12)
     c = coefficients(KalmanParams())
     k2 = math.sqrt(KalmanParams().gyro_bias_walk ** 2
                    / (KalmanParams().accel_noise_density / G) ** 2)

@@ -442,11 +442,28 @@ def test_a_stream_back_at_another_rate_after_a_gap_loses_no_samples_in_the_smoot
     gyro[:, 0] = 3.0 * np.sin(math.pi * t) + (-1.0) ** np.arange(len(t))
     seed, _, dt = smoother._stretches(t, KalmanParams())
     assert seed[1000]
-    assert np.all(smoother._unread_turn(gyro, dt, seed) == 0.0)
+    missed = np.empty(len(t))
+    kernel.unread_turns(gyro, dt, seed, missed)
+    assert np.all(missed == 0.0)
     t[1200:] += 0.04   # two samples lost at 50 Hz: now that step is
     seed, _, dt = smoother._stretches(t, KalmanParams())
-    missed = smoother._unread_turn(gyro, dt, seed)
+    kernel.unread_turns(gyro, dt, seed, missed)
     assert np.flatnonzero(missed).tolist() == [1200]
+
+
+def test_a_fixed_step_of_seconds_is_smoothed_with_the_bias_loop_stable():
+    # the causal filter's test, smoothed: the accelerometer path's own bias gain is bounded
+    # as the filter's (without it 91° at 8 s steps and NaN at 10 s)
+    n = 200
+    for sample_time in (8.0, 10.0):
+        t = np.arange(n) * sample_time
+        angle = 0.8 * np.sin(2 * math.pi * t / 300.0)
+        rate = 0.8 * 2 * math.pi / 300.0 * np.cos(2 * math.pi * t / 300.0)
+        gyro = np.column_stack([rate + 0.01, np.zeros(n), np.zeros(n)])
+        params = KalmanParams(sample_time=sample_time, scale_correlation_time=0.0,
+                              accel_lowpass_time=0.0, rest_gyro_threshold=0.0)
+        result = smooth(t, gyro, level(angle), params)
+        assert np.max(np.abs(result.tilt - angle)) < math.radians(1.0)
 
 
 def test_the_clipping_level_is_found_over_the_whole_recording_for_both_passes():

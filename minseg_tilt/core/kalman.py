@@ -66,8 +66,9 @@ sample from the physical noise figures (continuous-time power spectral densities
 
 k₁ = √(q_g/r + 2√(q_b/r)), k₂ = √(q_b/r) (1/s and 1/s²), g₁ = 1 − exp(−k₁·dt), g₂ = k₂·dt,
 with g₂·dt at most 2(2 − g₁) − 4√(1 − g₁), the bias gain a discrete steady state pairs with
-g₁ (Kalata 1984): the same at usual rates, but stable at any step (k₂·dt alone breaks the
-loop beyond steps of about 6 s with the defaults).
+g₁ (Kalata 1984): about k₁²dt²/2, above k₂·dt², so with the defaults it binds only at steps
+of about 2 s or more, and the loop is stable at any step (k₂·dt alone breaks it beyond steps
+of about 6.6 s).
 After a seed, until these take over, the growing-memory gains of an unknown constant angle
 and bias are used (what a Kalman filter with an unbounded initial covariance does). A seed
 also forgets P_c (below): the angle a clip left unknown before a gap is not the seed's.

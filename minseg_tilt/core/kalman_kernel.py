@@ -12,6 +12,10 @@ Python with the same numbers. The equations are documented in
 The state ``x`` (float64 array or list, :data:`STATE_SIZE`) and the coefficients ``c``
 (:func:`minseg_tilt.core.kalman.coefficients`, :data:`COEFFICIENT_SIZE`) are flat so that a
 compiled call takes them without conversion.
+
+The offline smoother's compiled loops over the same rules live here too (:func:`accel_path`,
+:func:`unread_turns`, :func:`ratchet_peak`, :func:`run_figures`): numba's cache of a compiled
+caller is not refreshed when a function it calls from another file changes.
 """
 
 import math
@@ -181,13 +185,23 @@ def memory_gains(angle: float, bias: float, reference: float, weight: float, cou
     """Return the steady gains raised to the growing-memory ones of n = count samples."""
     n = max(count, 1.0)
     memory = n * (n + 1.0)
+    bias = min(bias, bias_gain_bound(angle, dt))
     angle = min(max(angle, weight * 2.0 * (2.0 * n - 1.0) / memory), 1.0)
     bias = 0.0 if saturated else max(bias, weight * 6.0 / (memory * dt))
-    # g₂·dt is at most what the discrete steady state pairs with the angle gain g₁,
-    # 2(2 − g₁) − 4√(1 − g₁) (Kalata 1984): k₂dt to first order in dt, but a loop that stays
-    # stable at any step (k₂dt alone breaks it beyond dt ≈ 6 s with the defaults)
-    bias = min(bias, (2.0 * (2.0 - angle) - 4.0 * math.sqrt(1.0 - angle)) / dt)
     return angle, bias, max(reference, weight / n)
+
+
+@njit
+def bias_gain_bound(angle: float, dt: float) -> float:
+    """
+    Return the largest steady bias gain g₂ (1/s) for the angle gain g₁ = angle and step dt (s).
+
+    g₂·dt = 2(2 − g₁) − 4√(1 − g₁), the bias gain a discrete steady-state filter pairs with
+    g₁ (Kalata 1984): about k₁²dt²/2, above k₂·dt² (equal without gyro noise), so it binds
+    only at long steps (from about 2 s with the defaults), where k₂·dt alone breaks the
+    angle-and-bias loop (beyond about 6.6 s). The growing-memory gains are stable as they are.
+    """
+    return (2.0 * (2.0 - angle) - 4.0 * math.sqrt(1.0 - angle)) / dt
 
 
 @njit
@@ -621,3 +635,103 @@ def run_figures(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bia
         bias_yz[i, 0] = x[B + 1]
         bias_yz[i, 1] = x[B + 2]
         scale[i] = x[SCALE]
+
+
+@njit
+def accel_path(rate, signal, dt, restart, missed, accel_var, k1, k2, lowpass_time, backward,
+               seed_y, seed_z, seeded, out_y, out_z, scratch) -> None:
+    """
+    Run H(s) of :func:`minseg_tilt.core.smoother.zero_phase_tilt` in the gyro-propagated frame.
+
+    ``scratch`` (3, 3) holds the 3-vectors f, y and z while it runs.
+
+    Forward in time, the step into sample i turns the pre-filter f, the estimate y and its
+    rate z by exp(−[ω(i)·dt(i)]×) (the filter's own rotation); ``backward``, the step from
+    i + 1 back to i undoes step i + 1 and z is the rate in reversed time. Then
+    f = (1 − k_f)·f + k_f·a, y⁻ = y + dt·z, e = f − y⁻, y = y⁻ + g₁·e, z = z + g₂·e with
+    k_f = 1 − exp(−dt/T_f), g₁ = 1 − exp(−k₁dt), g₂ = k₂dt (at most
+    :func:`bias_gain_bound`, as the filter's). A run starts at each restart
+    (``restart`` True on a sample whose step in is not integrated; backward, on the sample
+    before it and on the last one): ``seeded``, from f = y = seed_y and z = seed_z with the
+    steady gains; else from f = y = the signal and z = 0 with the growing-memory gains of
+    n samples, max(g₁, 2(2n − 1)/(n(n + 1))) and max(g₂, 6/(n(n + 1)dt)), until they fall
+    below the steady ones. The missed angle of clipped steps, P_c += missed, raises k_f and
+    g₁ to at least P_c/(P_c + accel_var) and is then reduced by that Kalman update. z is
+    read and written in forward time in both directions.
+    """
+    n = len(dt)
+    f, y, z = scratch[0], scratch[1], scratch[2]
+    count = 0.0
+    clip_var = 0.0   # P_c, rad²
+    direction = -1.0 if backward else 1.0
+    for m in range(n):
+        i = n - 1 - m if backward else m
+        step_index = i + 1 if backward else i
+        if step_index >= n or step_index == 0 or restart[step_index]:
+            for j in range(3):
+                f[j] = y[j] = seed_y[i, j] if seeded else signal[i, j]
+                z[j] = direction * seed_z[i, j] if seeded else 0.0
+                out_y[i, j], out_z[i, j] = y[j], direction * z[j]
+            count = math.inf if seeded else 1.0
+            clip_var = 0.0
+            continue
+        step = dt[step_index]
+        turn = -direction * step
+        px, py, pz = (turn * rate[step_index, 0], turn * rate[step_index, 1],
+                      turn * rate[step_index, 2])
+        sine, cosine_share, cosine = rodrigues(px, py, pz)
+        f[0], f[1], f[2] = turned(px, py, pz, sine, cosine_share, cosine, f[0], f[1], f[2])
+        y[0], y[1], y[2] = turned(px, py, pz, sine, cosine_share, cosine, y[0], y[1], y[2])
+        z[0], z[1], z[2] = turned(px, py, pz, sine, cosine_share, cosine, z[0], z[1], z[2])
+        k_f = -math.expm1(-step / lowpass_time) if lowpass_time > 0.0 else 1.0
+        g1 = -math.expm1(-k1 * step)
+        g2 = min(k2 * step, bias_gain_bound(g1, step))
+        clip_var += missed[step_index]
+        if clip_var > 0.0:
+            gain = clip_var / (clip_var + accel_var[i])
+            clip_var = 0.0 if clip_var * (1.0 - gain) < 1e-12 else clip_var * (1.0 - gain)
+            k_f = max(k_f, gain)
+            g1 = max(g1, gain)
+        if count < math.inf:
+            count += 1.0
+            memory = count * (count + 1.0)
+            g1 = min(max(g1, 2.0 * (2.0 * count - 1.0) / memory), 1.0)
+            g2 = max(g2, 6.0 / (memory * step))
+        for j in range(3):
+            f[j] = (1.0 - k_f) * f[j] + k_f * signal[i, j]
+            predicted = y[j] + step * z[j]
+            error = f[j] - predicted
+            y[j] = predicted + g1 * error
+            z[j] += g2 * error
+            out_y[i, j], out_z[i, j] = y[j], direction * z[j]
+
+
+@njit
+def unread_turns(rate, dt, seed, missed) -> None:
+    """
+    Write to missed (N,) the variance (rad²) of the turn each step's lost samples left unread.
+
+    The causal filter's rule (:func:`unread_turn`) over a recording, with its
+    running usual step started afresh at each seed (``seed`` (N,) True where a stretch
+    starts): a rate (N, 3) rad/s that changed by Δω across a step dt (N,) s more than
+    LOST_STEP usual steps long errs by up to |Δω|·(dt − dt_n)/2.
+    """
+    nominal = 0.0
+    for i in range(len(dt)):
+        missed[i] = 0.0
+        if i == 0 or seed[i]:
+            nominal = 0.0
+            continue
+        change = ((rate[i, 0] - rate[i - 1, 0]) ** 2 + (rate[i, 1] - rate[i - 1, 1]) ** 2
+                  + (rate[i, 2] - rate[i - 1, 2]) ** 2)
+        missed[i], nominal = unread_turn(nominal, dt[i], change)
+
+
+@njit
+def ratchet_peak(reading) -> float:
+    """Return the kernel's peak of readings (N,): one past it by CLIP_TOLERANCE is the new one."""
+    peak = 0.0
+    for value in reading:
+        if value > peak * (1.0 + CLIP_TOLERANCE):
+            peak = value
+    return peak

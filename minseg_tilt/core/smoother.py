@@ -25,7 +25,8 @@ own filter:
    module used before, gives Re H: zero phase too, but only the roll-off of one pass.)
    A gap restarts it. A clipped gyro rate (Task 7) is integrated as read, and the angle it
    may have missed raises the path's gains as the causal filter's clip uncertainty does;
-   so does the turn a step that lost samples left unread (:func:`_unread_turn`);
+   so does the turn a step that lost samples left unread
+   (:func:`minseg_tilt.core.kalman_kernel.unread_turns`);
 3. **inside a run of clipped samples** neither direction knows the rotation: there the
    smoothed angle is the Brownian bridge between the smoothed angles at the run's two ends
    of the rate the gyro did not read (a random walk): the read rate's turn plus the linear
@@ -89,7 +90,7 @@ from dataclasses import dataclass, replace
 import math
 
 from minseg_tilt.core import kalman_kernel as kernel
-from minseg_tilt.core.compiled import COMPILED, njit
+from minseg_tilt.core.compiled import COMPILED
 from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.kalman import coefficients, initial_state, KALMAN_RANGES
 from minseg_tilt.core.kalman import KalmanParams
@@ -292,7 +293,9 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     power = _window_mean(excess, np.ones(len(kept)),
                          max(1, int(round(0.5 * p.disturbance_window / float(np.median(dt))))))
     accel_var = (p.accel_noise_density ** 2 / dt + power) / p.gravity ** 2
-    missed = np.where(clipped_f, (p.gyro_full_scale * dt) ** 2, 0.0) + _unread_turn(rate, dt, seed)
+    missed = np.empty(len(dt))
+    kernel.unread_turns(rate, dt, seed, missed)
+    missed += np.where(clipped_f, (p.gyro_full_scale * dt) ** 2, 0.0)
     tilt_kept = zero_phase_tilt(rate - bias, a - offsets, dt, seed, p, missed, accel_var)
     _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, (rate - bias)[:, 0], dt,
             p)
@@ -434,7 +437,8 @@ def zero_phase_tilt(rate: np.ndarray, accel: np.ndarray, dt: np.ndarray, restart
     that step is not integrated (a seed, a gap: nothing is known across it). A clipped rate
     (Task 7) is integrated as read, as the causal filter does: ``missed`` (N,) rad² is the
     variance of the angle the step into each sample may have missed ((F·dt)² where the gyro
-    clipped, plus what lost samples left unread, :func:`_unread_turn`), ``accel_var`` (N,)
+    clipped, plus what lost samples left unread,
+    :func:`minseg_tilt.core.kalman_kernel.unread_turns`), ``accel_var`` (N,)
     rad² the variance of the accelerometer's direction at each sample, noise and
     disturbance; while missed angle is left (P_c, a Kalman update
     per sample) the pre-filter and the loop take at least the gain P_c/(P_c + accel_var),
@@ -466,108 +470,16 @@ def zero_phase_tilt(rate: np.ndarray, accel: np.ndarray, dt: np.ndarray, restart
     missed = np.ascontiguousarray(np.zeros(len(dt)) if missed is None else missed, dtype=float)
     accel_var = np.ascontiguousarray(np.ones(len(dt)) if accel_var is None else accel_var,
                                      dtype=float)
+    lowpass, scratch = params.accel_lowpass_time, np.zeros((3, 3))
     first_y, first_z = np.empty_like(accel), np.empty_like(accel)
-    _path(rate, accel, dt, restart, missed, accel_var, k1, k2, params.accel_lowpass_time,
-          True, accel, accel, False, first_y, first_z)
+    kernel.accel_path(rate, accel, dt, restart, missed, accel_var, k1, k2, lowpass, True, accel,
+                      accel, False, first_y, first_z, scratch)
     ahead_y, ahead_z = np.empty_like(accel), np.empty_like(accel)
-    _path(rate, accel, dt, restart, missed, accel_var, k1, k2, params.accel_lowpass_time,
-          False, first_y, first_z, True, ahead_y, ahead_z)
-    _path(rate, ahead_y, dt, restart, missed, accel_var, k1, k2, params.accel_lowpass_time,
-          True, ahead_y, ahead_z, True, first_y, first_z)
+    kernel.accel_path(rate, accel, dt, restart, missed, accel_var, k1, k2, lowpass, False,
+                      first_y, first_z, True, ahead_y, ahead_z, scratch)
+    kernel.accel_path(rate, ahead_y, dt, restart, missed, accel_var, k1, k2, lowpass, True,
+                      ahead_y, ahead_z, True, first_y, first_z, scratch)
     return np.arctan2(first_y[:, 1], first_y[:, 2])
-
-
-@njit
-def _path(rate, signal, dt, restart, missed, accel_var, k1, k2, lowpass_time, backward, seed_y,
-          seed_z, seeded, out_y, out_z) -> None:
-    """
-    Run H(s) of :func:`zero_phase_tilt` over 3-vectors in the gyro-propagated frame.
-
-    Forward in time, the step into sample i turns the pre-filter f, the estimate y and its
-    rate z by exp(−[ω(i)·dt(i)]×) (the filter's own rotation); ``backward``, the step from
-    i + 1 back to i undoes step i + 1 and z is the rate in reversed time. Then
-    f = (1 − k_f)·f + k_f·a, y⁻ = y + dt·z, e = f − y⁻, y = y⁻ + g₁·e, z = z + g₂·e with
-    k_f = 1 − exp(−dt/T_f), g₁ = 1 − exp(−k₁dt), g₂ = k₂dt. A run starts at each restart
-    (``restart`` True on a sample whose step in is not integrated; backward, on the sample
-    before it and on the last one): ``seeded``, from f = y = seed_y and z = seed_z with the
-    steady gains; else from f = y = the signal and z = 0 with the growing-memory gains of
-    n samples, max(g₁, 2(2n − 1)/(n(n + 1))) and max(g₂, 6/(n(n + 1)dt)), until they fall
-    below the steady ones. The missed angle of clipped steps, P_c += missed, raises k_f and
-    g₁ to at least P_c/(P_c + accel_var) and is then reduced by that Kalman update. z is
-    read and written in forward time in both directions.
-    """
-    n = len(dt)
-    f = np.zeros(3)
-    y = np.zeros(3)
-    z = np.zeros(3)
-    count = 0.0
-    clip_var = 0.0   # P_c, rad²
-    direction = -1.0 if backward else 1.0
-    for m in range(n):
-        i = n - 1 - m if backward else m
-        step_index = i + 1 if backward else i
-        if step_index >= n or step_index == 0 or restart[step_index]:
-            for j in range(3):
-                f[j] = y[j] = seed_y[i, j] if seeded else signal[i, j]
-                z[j] = direction * seed_z[i, j] if seeded else 0.0
-                out_y[i, j], out_z[i, j] = y[j], direction * z[j]
-            count = math.inf if seeded else 1.0
-            clip_var = 0.0
-            continue
-        step = dt[step_index]
-        turn = -direction * step
-        px, py, pz = (turn * rate[step_index, 0], turn * rate[step_index, 1],
-                      turn * rate[step_index, 2])
-        sine, cosine_share, cosine = kernel.rodrigues(px, py, pz)
-        f[0], f[1], f[2] = kernel.turned(px, py, pz, sine, cosine_share, cosine,
-                                         f[0], f[1], f[2])
-        y[0], y[1], y[2] = kernel.turned(px, py, pz, sine, cosine_share, cosine,
-                                         y[0], y[1], y[2])
-        z[0], z[1], z[2] = kernel.turned(px, py, pz, sine, cosine_share, cosine,
-                                         z[0], z[1], z[2])
-        k_f = -math.expm1(-step / lowpass_time) if lowpass_time > 0.0 else 1.0
-        g1 = -math.expm1(-k1 * step)
-        g2 = k2 * step
-        clip_var += missed[step_index]
-        if clip_var > 0.0:
-            gain = clip_var / (clip_var + accel_var[i])
-            clip_var = 0.0 if clip_var * (1.0 - gain) < 1e-12 else clip_var * (1.0 - gain)
-            k_f = max(k_f, gain)
-            g1 = max(g1, gain)
-        if count < math.inf:
-            count += 1.0
-            memory = count * (count + 1.0)
-            g1 = min(max(g1, 2.0 * (2.0 * count - 1.0) / memory), 1.0)
-            g2 = max(g2, 6.0 / (memory * step))
-        for j in range(3):
-            f[j] = (1.0 - k_f) * f[j] + k_f * signal[i, j]
-            predicted = y[j] + step * z[j]
-            error = f[j] - predicted
-            y[j] = predicted + g1 * error
-            z[j] += g2 * error
-            out_y[i, j], out_z[i, j] = y[j], direction * z[j]
-
-
-@njit
-def _unread_turn(rate, dt, seed) -> np.ndarray:
-    """
-    Return the variance (rad²) of the turn each step's lost samples left unread.
-
-    The causal filter's rule (:func:`minseg_tilt.core.kalman_kernel.unread_turn`), with its
-    running usual step started afresh at each seed (``seed`` (N,) True where a stretch
-    starts): a rate (N, 3) rad/s that changed by Δω across a step dt (N,) s more than
-    kernel.LOST_STEP usual steps long errs by up to |Δω|·(dt − dt_n)/2.
-    """
-    missed = np.zeros(len(dt))
-    nominal = 0.0
-    for i in range(len(dt)):
-        if i == 0 or seed[i]:
-            nominal = 0.0
-            continue
-        change = ((rate[i, 0] - rate[i - 1, 0]) ** 2 + (rate[i, 1] - rate[i - 1, 1]) ** 2
-                  + (rate[i, 2] - rate[i - 1, 2]) ** 2)
-        missed[i], nominal = kernel.unread_turn(nominal, dt[i], change)
-    return missed
 
 
 def recording_clip_level(gyro: np.ndarray, params: KalmanParams) -> KalmanParams:
@@ -615,7 +527,7 @@ def _side_clip_level(reading: np.ndarray) -> float:
         return edges[::2], edges[1::2] - edges[::2]
     if np.any(runs(reading == top)[1] >= kernel.CLIP_RUN):
         return top * (1.0 - kernel.CLIP_TOLERANCE)
-    peak = _ratchet_peak(reading)
+    peak = kernel.ratchet_peak(reading)
     if peak < kernel.MIN_FULL_SCALE:
         return 0.0
     level = peak * (1.0 - kernel.CLIP_TOLERANCE)
@@ -627,16 +539,6 @@ def _side_clip_level(reading: np.ndarray) -> float:
         within = np.max(np.abs(np.diff(reading[start:start + kernel.EPISODE_RUN])))
         episodes += entry > kernel.CLIP_STEEPNESS * within
     return level if episodes >= kernel.CLIP_EPISODES else 0.0
-
-
-@njit
-def _ratchet_peak(reading) -> float:
-    """Return the kernel's peak of readings (N,): one past it by CLIP_TOLERANCE is the new one."""
-    peak = 0.0
-    for value in reading:
-        if value > peak * (1.0 + kernel.CLIP_TOLERANCE):
-            peak = value
-    return peak
 
 
 def _drift_variances(ahead: PassRun, behind: PassRun, rate: np.ndarray, both: np.ndarray,
