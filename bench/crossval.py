@@ -2,7 +2,8 @@
 Cross-validation of the Kalman filter's data-chosen defaults: held-out scores only.
 
 A default that is not a physical value or a published one is chosen by a rule: "take the
-candidate with the lowest median RMS on the training recordings". This script scores such
+candidate with the lowest median RMS on the training recordings" (ties, where candidates
+differ only away from the middle recordings, go to the lowest mean). This script scores such
 rules out of sample, over every recording under --data:
 
 * leave-one-recording-out: for each recording, the rule picks on the other ones and the
@@ -56,6 +57,7 @@ WALKS = (1e-6, 3e-6, 1e-5, 2e-5, 3e-5, 1e-4)
 JOINT = {'accel_lowpass_time': (0.6, 1.2, 2.0), 'gyro_bias_walk': WALKS,
          'bias_follow_time': (0.0, 20.0, 60.0)}
 SCALE = {'scale_correlation_time': (0.0, 3.0, 10.0, 30.0, 100.0)}
+DRIFT = {'drift_noise_factor': (1.0, 3.0, 10.0, 30.0)}
 STILL, SMOOTHER = 'still-bound', 'smoother-bound'
 # rule name -> (candidate grid, constraints): STILL, a candidate must keep the simulated
 # still session within STILL_LIMIT of the optimal bound (the issue's third target, checked
@@ -70,6 +72,7 @@ RULES = {
     'joint, still-bound': (JOINT, (STILL,)),
     'scale': (SCALE, ()),
     'scale, still-bound, smoother-bound': (SCALE, (STILL, SMOOTHER)),
+    'drift, still-bound, smoother-bound': (DRIFT, (STILL, SMOOTHER)),
 }
 STILL_LIMIT = 1.10
 SIM_RATE = 100.0   # Hz, as bench/accuracy.py's default
@@ -134,17 +137,30 @@ def held_out(matrix: np.ndarray, folds: list[np.ndarray],
     ``folds`` are boolean masks of the recordings left out; ``allowed`` (options ×
     recordings) says where an option meets the rule's constraints. The rule picks, among
     the options allowed on every training recording, the one with the lowest median over
-    them.
+    them (:func:`pick`).
     """
     scores = np.full(matrix.shape[1], np.nan)
     picks = []
     for out in folds:
-        medians = np.where(allowed[:, ~out].all(axis=1), np.median(matrix[:, ~out], axis=1),
-                           np.inf)
-        pick = int(np.argmin(medians))
-        scores[out] = matrix[pick, out]
-        picks.append(pick)
+        choice = pick(matrix[:, ~out], allowed[:, ~out])
+        scores[out] = matrix[choice, out]
+        picks.append(choice)
     return scores, picks
+
+
+def pick(matrix: np.ndarray, allowed: np.ndarray) -> int:
+    """
+    Return the option (row) with the lowest median over the recordings (columns).
+
+    Only options allowed on every recording count. Options whose medians tie (the middle
+    recordings are the same, as when an option changes only recordings away from the
+    middle) are told apart by their mean, so the pick does not depend on the order the
+    candidates are listed in.
+    """
+    ok = allowed.all(axis=1)
+    medians = np.where(ok, np.median(matrix, axis=1), np.inf)
+    means = np.where(ok, np.mean(matrix, axis=1), np.inf)
+    return int(np.lexsort((means, medians))[0])
 
 
 def is_worse(value: float, best: float) -> bool:
@@ -217,8 +233,7 @@ def _run(args, recordings: list[Recording], names: list[str], kinds: list[str]) 
             print(f'crossval: rule {rule}: no candidate meets {", ".join(constraints)} on '
                   'every recording', file=sys.stderr)
             return 1
-        all_index = int(np.argmin(np.where(allowed.all(axis=1), np.median(matrix, axis=1),
-                                           np.inf)))
+        all_index = pick(matrix, allowed)
         results[rule] = {'picked_on_all': options[all_index],
                          'still_ratio_of_pick': float(ratios[all_index])}
         for scheme, folds in schemes.items():

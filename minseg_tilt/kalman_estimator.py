@@ -63,6 +63,12 @@ KALMAN_SPECS = (
          'acceleration not explained by gravity counts as a disturbance of this correlation '
          'time, so the larger, the slower it teaches the scale; 0 = the scale is not learned',
          's', KALMAN_RANGES['scale_correlation_time']),
+    Spec('drift_noise_factor', _DEFAULTS.drift_noise_factor, 'Where the gyro-propagated '
+         'frame drifts from gravity faster than the accelerometer wanders (the pre-filtered '
+         'accelerometer direction, compared 8 s and 32 s apart, moves more than 3 times as '
+         'much at 32 s), the gains take the gyro noise density times this factor; 1 = the '
+         'datasheet density always (the drift check off)', '1',
+         KALMAN_RANGES['drift_noise_factor']),
     Spec('gyro_bias_sigma', _DEFAULTS.gyro_bias_sigma, 'Uncertainty of the gyro bias before '
          'any rest (MPU-6050 datasheet zero-rate tolerance: 20 deg/s); a rest measures it',
          'rad/s', KALMAN_RANGES['gyro_bias_sigma']),

@@ -134,6 +134,17 @@ def test_a_constraint_broken_on_one_recording_only_binds_the_folds_that_train_on
     np.testing.assert_array_equal(scores, [0.5, 0.2, 0.7, 0.1])
 
 
+def test_candidates_whose_medians_tie_are_told_apart_by_their_mean_not_their_order():
+    # option 1 changes only the first recording, away from the middle: the medians tie
+    matrix = np.array([[0.9, 0.4, 0.5, 0.6, 0.7],
+                       [0.3, 0.4, 0.5, 0.6, 0.7]])
+    allowed = np.ones(matrix.shape, bool)
+    assert crossval.pick(matrix, allowed) == 1
+    assert crossval.pick(matrix[::-1], allowed) == 0
+    allowed[1, 2] = False                  # the better mean breaks a constraint
+    assert crossval.pick(matrix, allowed) == 0
+
+
 @pytest.mark.parametrize('value, best, worse', [
     (0.44, 0.35, False),    # 0.09 more: within the 0.1° margin
     (0.46, 0.35, True),

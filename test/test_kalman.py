@@ -469,13 +469,13 @@ def test_the_bias_gain_is_the_continuous_one_at_usual_rates_and_bounded_at_long_
     n, power = 10.0, 1.0
     noise = KalmanParams().accel_noise_density ** 2
     weight = noise / (noise + 0.1 * (power - noise / 0.01))
-    assert gains(0.01, power, False, n, disturbed)[1] == pytest.approx(
+    assert gains(0.01, power, False, n, 1.0, disturbed)[1] == pytest.approx(
         weight * 6.0 / (n * (n + 1.0) * 0.01), rel=1e-12)
     c = coefficients(KalmanParams())
     k2 = math.sqrt(KalmanParams().gyro_bias_walk ** 2
                    / (KalmanParams().accel_noise_density / G) ** 2)
-    assert gains(0.01, 0.0, False, 1e9, c)[1] == pytest.approx(k2 * 0.01, rel=1e-12)
-    angle, bias, _ = gains(8.0, 0.0, False, 1e9, c)
+    assert gains(0.01, 0.0, False, 1e9, 1.0, c)[1] == pytest.approx(k2 * 0.01, rel=1e-12)
+    angle, bias, _ = gains(8.0, 0.0, False, 1e9, 1.0, c)
     # the bias gain a discrete steady state pairs with the angle gain (Kalata 1984)
     assert bias * 8.0 == pytest.approx(2 * (2 - angle) - 4 * math.sqrt(1 - angle), rel=1e-12)
     assert bias * 8.0 < 4.0 - 2.0 * angle < k2 * 8.0 ** 2   # stable where k₂·dt² is not
@@ -696,10 +696,10 @@ def test_recording_batch_equals_per_sample():
 def test_accelerometer_weight_falls_with_the_unexplained_acceleration():
     c = coefficients(KalmanParams(accel_disturbance_time=0.1))
     noise_floor = KalmanParams().accel_noise_density ** 2 / 0.01
-    g = [gains(0.01, power, False, 1e6, c) for power in (noise_floor, 1.0, 100.0)]
+    g = [gains(0.01, power, False, 1e6, 1.0, c) for power in (noise_floor, 1.0, 100.0)]
     assert g[0][0] > g[1][0] > g[2][0]       # angle gain
     assert g[0][1] > g[1][1] > g[2][1]       # bias gain
-    off = gains(0.01, 100.0, False, 1e6, coefficients(KalmanParams()))
+    off = gains(0.01, 100.0, False, 1e6, 1.0, coefficients(KalmanParams()))
     assert off[0] == pytest.approx(g[0][0], rel=1e-12)
 
 
@@ -707,16 +707,16 @@ def test_growing_memory_gains_start_the_filter_and_hand_over_to_steady_state():
     p = KalmanParams()
     c = coefficients(p)
     for n in (2.0, 10.0):
-        assert gains(0.01, 0.0, False, n, c)[0] == pytest.approx(
+        assert gains(0.01, 0.0, False, n, 1.0, c)[0] == pytest.approx(
             2 * (2 * n - 1) / (n * (n + 1)), rel=1e-12)
-    assert gains(0.01, 0.0, False, 1e7, c)[0] == pytest.approx(-math.expm1(-0.01 * math.sqrt(
+    assert gains(0.01, 0.0, False, 1e7, 1.0, c)[0] == pytest.approx(-math.expm1(-0.01 * math.sqrt(
         p.gyro_noise_density ** 2 / (p.accel_noise_density / p.gravity) ** 2
         + 2 * p.gyro_bias_walk / (p.accel_noise_density / p.gravity))))
 
 
 def test_saturated_sample_gets_no_bias_gain():
     c = coefficients(KalmanParams())
-    clipped, free = gains(0.01, 0.0, True, 1e6, c), gains(0.01, 0.0, False, 1e6, c)
+    clipped, free = gains(0.01, 0.0, True, 1e6, 1.0, c), gains(0.01, 0.0, False, 1e6, 1.0, c)
     assert clipped[1] == 0.0 < free[1]
     assert clipped[0] == free[0]   # the missed angle is the clip uncertainty's (step)
 
@@ -744,7 +744,7 @@ def test_jittering_steps_are_expanded_about_the_last_exact_step_to_double_precis
     from minseg_tilt.core import kalman_kernel as kk
     p = KalmanParams()
     c = coefficients(p)
-    x = np.zeros(kk.STATE_SIZE)
+    x = initial_state(p)
     kk._cache(x, c, 1e-3)                        # the expansion point
     for dt in (1e-3 + 2e-5, 1e-3 - 3e-5):       # stamps read from a µs clock jitter so
         kk._cache(x, c, dt)

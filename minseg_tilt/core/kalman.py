@@ -100,6 +100,17 @@ random walk K_b²·dt. A sensor that rested knows its bias and does not unlearn 
 turns fast (BROAD 28, 32: the learned bias drifted by 0.5–1 °/s there); one that never
 rests (the Song trials) keeps learning it from motion.
 
+The drift check: q_g is the gyro at rest, and in motion its scale, cross-axis and
+integration errors can make the gyro-propagated frame wander from gravity far faster. At
+the end of every 1 s block the pre-filter f, expressed in a frame turned by the gyro since
+the seed, is compared with its direction 8 and 32 blocks before; a disturbance that comes
+and goes moves it about as much at either lag, a drift of the frame 4 times as much (a
+random walk) or more at the longer one. Where the mean square at 32 s is more than 3 times
+that at 8 s (once 32 such pairs have been seen), the gains take q_g·F² instead, F the
+drift_noise_factor (10; 1 = off): the accelerometer is followed faster while the gyro is
+seen to drift (BROAD's rotation trials; the kernel's module gives the reasons for the
+constants).
+
 The gyro's scale factor, learned from the accelerometer: the filter turns by (1 + m)·(ω − b_r)
 and learns m, the gyro's scale-factor error (σ_s, 3 % on the MPU-6050 datasheet, its prior
 standard deviation), as a parameter: it carries J = ∂u/∂m through the recursion (through the
@@ -168,6 +179,7 @@ KALMAN_RANGES = {
     'sample_time': (0.0, 10.0),                # s
     'max_gap': (0.001, 3600.0),                # s
     'scale_correlation_time': (0.0, 100.0),    # s; 0 = the gyro's scale is not learned
+    'drift_noise_factor': (1.0, 1000.0),       # 1 = the drift check is off
 }
 
 
@@ -197,6 +209,7 @@ class KalmanParams:
     sample_time: float = 0.0      # s; the lab's Ts, or 0 to take dt from the stamps
     max_gap: float = 0.5          # s; a longer stamp gap is not integrated
     scale_correlation_time: float = 30.0   # s, τ_c (crossval); 0 = scale not learned
+    drift_noise_factor: float = 10.0   # on N_g where the gyro frame drifts (crossval); 1 = off
 
     def __post_init__(self) -> None:
         for name, (low, high) in KALMAN_RANGES.items():
@@ -226,6 +239,7 @@ def coefficients(p: KalmanParams) -> np.ndarray:
     c[kernel.CLIP_DETECTION] = float(p.gyro_clip_detection)
     c[kernel.FOLLOW_TIME] = p.bias_follow_time
     c[kernel.SCALE_CORRELATION] = p.scale_correlation_time
+    c[kernel.DRIFT_NOISE_FACTOR] = p.drift_noise_factor
     return c
 
 
@@ -234,6 +248,7 @@ def initial_state(p: KalmanParams) -> np.ndarray:
     x = np.zeros(kernel.STATE_SIZE)
     x[kernel.B] = x[kernel.REST_BIAS] = p.gyro_bias
     x[kernel.BIAS_VAR] = p.gyro_bias_sigma ** 2
+    x[kernel.DRIFT_FACTOR] = 1.0
     start_scale(x, p.gyro_scale_error)
     return x
 
@@ -284,6 +299,8 @@ class TiltKalman(_TiltEstimator):
             self._state[kernel.CACHE_DT] = 0.0   # what depended on the old tuning
             self._state[kernel.CENTER] = 0.0
             self._state[kernel.NOMINAL_STEP] = 0.0   # sample_time may set another step
+            if self._state[kernel.DRIFT_FACTOR] != 1.0:   # a drift found: the new factor
+                self._state[kernel.DRIFT_FACTOR] = value.drift_noise_factor
             if (old.gyro_scale_error, old.scale_correlation_time) != (
                     value.gyro_scale_error, value.scale_correlation_time):
                 # the scale is learned anew under the new prior (or not at all), and a clip

@@ -72,7 +72,17 @@ LAST_RATE = 122     # (3) rad/s, the rate read at the previous sample
 NOMINAL_STEP = 125  # s, the stream's usual step, a running median of dt (0 = none yet)
 SAVED_AT = 126      # (6) s, the clock when each side's m was saved
 FLAT_RUNS = 132     # (6) flat runs each side has had since then, at any peak ≥ 125 °/s
-STATE_SIZE = 138
+# the drift check (:func:`_drift`): two axes of the gyro-propagated frame in the sensor
+# frame, and the pre-filter's direction in that frame at the last DRIFT_LAG_LONG + 1 blocks
+DRIFT_AXES = 138    # (6) e_1, e_2: the frame's axes, turned as u is (e_3 = e_1 × e_2)
+DRIFT_START = 144   # s, the clock at this block's start
+DRIFT_BLOCKS = 145  # blocks completed since the seed
+DRIFT_SHORT = 146   # rad², the mean squared turn between blocks DRIFT_LAG_SHORT apart
+DRIFT_LONG = 147    # rad², the same DRIFT_LAG_LONG apart
+DRIFT_PAIRS = 148   # (2) pairs in each mean (its memory: at most DRIFT_MEMORY)
+DRIFT_FACTOR = 150  # the factor on N_g the gains use now (1 until the check finds a drift)
+DRIFT_RING = 151    # (3·(DRIFT_LAG_LONG + 1)) block directions, the newest at blocks mod 33
+STATE_SIZE = 151 + 3 * 33
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
@@ -117,6 +127,28 @@ MAX_SCALE = 0.5
 LOST_STEP = 1.5
 NOMINAL_STEP_RATE = 1e-2
 
+# The drift check. The gyro's datasheet noise density is what it shows at rest; in motion
+# its scale, cross-axis and integration errors can make the gyro-propagated frame wander
+# from gravity much faster (a hand-held slow rotation, BROAD 01: 90 times the density's
+# random walk). The filter measures that wander: the pre-filter f (the accelerometer
+# low-passed over T_f in that frame), taken at the end of each block of DRIFT_BLOCK and
+# expressed in the gyro-propagated frame, moves between blocks
+# DRIFT_LAG_SHORT and DRIFT_LAG_LONG apart by mean squares D_s and D_l. A disturbance that
+# comes and goes (a push, a translation, vibration) moves it as much at either lag
+# (D_l/D_s ≈ 1); a drift of the frame moves it in proportion to the lag or faster
+# (D_l/D_s = 4 for a random walk, 16 for a rate error). Where D_l > DRIFT_RATIO·D_s, the
+# drift outweighs the disturbance at the short lag and the gains take the gyro noise
+# density times drift_noise_factor; below, the datasheet's. It decides only once the long
+# lag has been seen over a span of its own length (DRIFT_LAG_LONG pairs: the first pairs of
+# a motion that starts from a rest compare rest with motion at the long lag and mostly rest
+# with rest at the short one). The means run over at most DRIFT_MEMORY pairs (then forget
+# with that memory); a seed restarts the blocks, not the means.
+DRIFT_BLOCK = 1.0       # s
+DRIFT_LAG_SHORT = 8     # blocks
+DRIFT_LAG_LONG = 32     # blocks
+DRIFT_RATIO = 3.0
+DRIFT_MEMORY = 300.0    # pairs
+
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
 BIAS_WALK = 1         # K_b, rad/s/√s
@@ -136,7 +168,8 @@ SCALE_ERROR = 14      # σ_s: the gyro's scale-factor and cross-axis error (frac
 CLIP_DETECTION = 15   # 1 = find the clipping level from the data when SATURATION is 0
 FOLLOW_TIME = 16      # s: before any rest, b_r,x follows the learned b_x with it (0 = never)
 SCALE_CORRELATION = 17   # τ_c, s: the disturbance's correlation time in m's update; 0 = off
-COEFFICIENT_SIZE = 18
+DRIFT_NOISE_FACTOR = 18  # the factor on N_g where the drift check finds a drift (1 = off)
+COEFFICIENT_SIZE = 19
 
 
 @njit
@@ -156,10 +189,12 @@ def steady_gains(dt: float, q_g: float, r: float, q_b: float) -> tuple[float, fl
 
 
 @njit
-def gains(dt: float, power: float, saturated: bool, count: float,
+def gains(dt: float, power: float, saturated: bool, count: float, factor: float,
           c) -> tuple[float, float, float]:
     """
     Return (g₁, g₂, k_ref) for a step dt (s), disturbance power s (m²/s⁴), sample count n.
+
+    ``factor`` multiplies the gyro noise density (the drift check's, :func:`_drift`).
 
     g₁ (no unit) and g₂ (1/s) are the gains of the angle and the bias, k_ref (no unit) the
     gain of the bias-free reference stage (:func:`steady_gains`). Until the steady state
@@ -173,8 +208,9 @@ def gains(dt: float, power: float, saturated: bool, count: float,
     # the accelerometer's own noise in (|a| − g)² (per-sample variance N_a²/dt) is no motion
     disturbance = c[DISTURBANCE_TIME] * max(power - noise / dt, 0.0)
     r = (noise + disturbance) / (c[GRAVITY] * c[GRAVITY])           # rad²·s
-    q_g = c[GYRO_NOISE] * c[GYRO_NOISE]                              # rad²/s
+    q_g = (c[GYRO_NOISE] * factor) ** 2                               # rad²/s
     angle, bias, reference = steady_gains(dt, q_g, r, c[BIAS_WALK] * c[BIAS_WALK])
+    bias = min(bias, bias_gain_bound(angle, dt))
     return memory_gains(angle, bias, reference, noise / (noise + disturbance), count, dt,
                         saturated)
 
@@ -182,10 +218,13 @@ def gains(dt: float, power: float, saturated: bool, count: float,
 @njit
 def memory_gains(angle: float, bias: float, reference: float, weight: float, count: float,
                  dt: float, saturated: bool) -> tuple[float, float, float]:
-    """Return the steady gains raised to the growing-memory ones of n = count samples."""
+    """
+    Return the steady gains raised to the growing-memory ones of n = count samples.
+
+    ``bias``, the steady g₂, is already within :func:`bias_gain_bound` of the steady g₁.
+    """
     n = max(count, 1.0)
     memory = n * (n + 1.0)
-    bias = min(bias, bias_gain_bound(angle, dt))
     angle = min(max(angle, weight * 2.0 * (2.0 * n - 1.0) / memory), 1.0)
     bias = 0.0 if saturated else max(bias, weight * 6.0 / (memory * dt))
     return angle, bias, max(reference, weight / n)
@@ -321,7 +360,8 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         angle_gain, bias_gain, reference_gain = memory_gains(
             x[STEADY_ANGLE], x[STEADY_BIAS], x[STEADY_REF], 1.0, count, dt, saturated)
     else:
-        angle_gain, bias_gain, reference_gain = gains(dt, power, saturated, count, c)
+        angle_gain, bias_gain, reference_gain = gains(dt, power, saturated, count,
+                                                      x[DRIFT_FACTOR], c)
 
     # A_r = exp(−[(ω − b_r)·dt]×) (Rodrigues): A·w = κ·w + s·(φ × w) + k·(φ·w)·φ
     if ok:
@@ -450,7 +490,77 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         x[F + 2] += jfz * change
     x[U], x[U + 1], x[U + 2] = ux, uy, uz
     x[B], x[B + 1], x[B + 2] = bx, by, bz
+    if c[DRIFT_NOISE_FACTOR] != 1.0:
+        _drift(x, c, ok, px, py, pz, s, k, kappa, clock)
     return math.atan2(uy, uz)
+
+
+@njit
+def _drift(x, c, ok: bool, px: float, py: float, pz: float, s: float, k: float,
+           kappa: float, clock: float) -> None:
+    """
+    Advance the drift check by one sample: turn the frame; at a block's end compare f.
+
+    (px, py, pz, s, k, κ) is the step's rotation A_r (:func:`rodrigues`), ``clock`` the
+    filter's clock (s). A block's direction, the pre-filter f in the frame, is compared with
+    the ones DRIFT_LAG_SHORT and DRIFT_LAG_LONG blocks before it, and the gyro noise factor
+    of the gains is set from the two mean squared turns.
+    """
+    if not ok:   # a seed: the frame starts afresh; what the means learned is kept
+        for i in range(6):
+            x[DRIFT_AXES + i] = 1.0 if i % 4 == 0 else 0.0
+        x[DRIFT_START] = clock
+        x[DRIFT_BLOCKS] = 0.0
+        return
+    a, b = DRIFT_AXES, DRIFT_AXES + 3
+    x[a], x[a + 1], x[a + 2] = turned(px, py, pz, s, k, kappa, x[a], x[a + 1], x[a + 2])
+    x[b], x[b + 1], x[b + 2] = turned(px, py, pz, s, k, kappa, x[b], x[b + 1], x[b + 2])
+    if clock - x[DRIFT_START] < DRIFT_BLOCK:
+        return
+    x[DRIFT_START] = clock
+    # Gram–Schmidt on e_1, e_2 (rounding drifts them), and e_3 = e_1 × e_2
+    n = math.sqrt(x[a] ** 2 + x[a + 1] ** 2 + x[a + 2] ** 2)
+    e1x, e1y, e1z = x[a] / n, x[a + 1] / n, x[a + 2] / n
+    d = e1x * x[b] + e1y * x[b + 1] + e1z * x[b + 2]
+    e2x, e2y, e2z = x[b] - d * e1x, x[b + 1] - d * e1y, x[b + 2] - d * e1z
+    n = math.sqrt(e2x * e2x + e2y * e2y + e2z * e2z)
+    e2x, e2y, e2z = e2x / n, e2y / n, e2z / n
+    x[a], x[a + 1], x[a + 2], x[b], x[b + 1], x[b + 2] = e1x, e1y, e1z, e2x, e2y, e2z
+    e3x, e3y, e3z = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+    fx, fy, fz = x[F], x[F + 1], x[F + 2]
+    wx = e1x * fx + e1y * fy + e1z * fz
+    wy = e2x * fx + e2y * fy + e2z * fz
+    wz = e3x * fx + e3y * fy + e3z * fz
+    norm = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if norm == 0.0:
+        return
+    blocks = x[DRIFT_BLOCKS]
+    size = DRIFT_LAG_LONG + 1
+    slot = DRIFT_RING + 3 * int(blocks % size)
+    x[slot], x[slot + 1], x[slot + 2] = wx / norm, wy / norm, wz / norm
+    x[DRIFT_BLOCKS] = blocks + 1.0
+    for lag, mean, pairs in ((DRIFT_LAG_SHORT, DRIFT_SHORT, DRIFT_PAIRS),
+                             (DRIFT_LAG_LONG, DRIFT_LONG, DRIFT_PAIRS + 1)):
+        if blocks >= lag:
+            old = DRIFT_RING + 3 * int((blocks - lag) % size)
+            turn = _angle(x[slot], x[slot + 1], x[slot + 2], x[old], x[old + 1], x[old + 2])
+            count = min(x[pairs] + 1.0, DRIFT_MEMORY)
+            x[pairs] = count
+            x[mean] += (turn * turn - x[mean]) / count
+    factor = 1.0
+    if x[DRIFT_PAIRS + 1] >= DRIFT_LAG_LONG and x[DRIFT_LONG] > DRIFT_RATIO * x[DRIFT_SHORT]:
+        factor = c[DRIFT_NOISE_FACTOR]
+    if factor != x[DRIFT_FACTOR]:
+        x[DRIFT_FACTOR] = factor
+        x[CACHE_DT] = 0.0   # the gains are computed anew at the next sample
+        x[CENTER] = 0.0
+
+
+@njit
+def _angle(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> float:
+    """Return the angle (rad) between two unit vectors, exact at any size."""
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
 
 
 @njit
@@ -563,7 +673,7 @@ def _cache(x, c, dt: float) -> None:
     """
     noise = c[ACCEL_NOISE] * c[ACCEL_NOISE]
     r = noise / (c[GRAVITY] * c[GRAVITY])
-    q_g = c[GYRO_NOISE] * c[GYRO_NOISE]
+    q_g = (c[GYRO_NOISE] * x[DRIFT_FACTOR]) ** 2
     q_b = c[BIAS_WALK] * c[BIAS_WALK]
     center = x[CENTER]
     if center <= 0.0 or abs(dt - center) * x[MAX_RATE] > EXPANSION_RANGE:
@@ -585,7 +695,7 @@ def _cache(x, c, dt: float) -> None:
     x[REST_FLOOR] = x[CENTER_EXPM1 + 2] + _change(x, 2, delta) if c[GYRO_NOISE] > 0.0 else 1.0
     x[K_LOWPASS] = x[CENTER_EXPM1 + 3] + _change(x, 3, delta)
     x[STEADY_ANGLE] = x[CENTER_EXPM1 + 4] + _change(x, 4, delta)
-    x[STEADY_BIAS] = x[K2] * dt
+    x[STEADY_BIAS] = min(x[K2] * dt, bias_gain_bound(x[STEADY_ANGLE], dt))
     q = q_g * dt                       # the reference stage's gain, as in steady_gains
     r_k = r / dt
     prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r_k))
