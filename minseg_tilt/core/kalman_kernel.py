@@ -81,8 +81,7 @@ DRIFT_SHORT = 146   # rad², the mean squared turn between blocks DRIFT_LAG_SHOR
 DRIFT_LONG = 147    # rad², the same DRIFT_LAG_LONG apart
 DRIFT_PAIRS = 148   # (2) pairs in each mean (its memory: at most DRIFT_MEMORY)
 DRIFT_FACTOR = 150  # the factor on N_g the gains use now (1 until the check finds a drift)
-DRIFT_RING = 151    # (3·(DRIFT_LAG_LONG + 1)) block directions, the newest at blocks mod 33
-STATE_SIZE = 151 + 3 * 33
+DRIFT_RING = 151    # (3·(DRIFT_LAG_LONG + 1)) block directions, a ring (STATE_SIZE below)
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
@@ -148,6 +147,7 @@ DRIFT_LAG_SHORT = 8     # blocks
 DRIFT_LAG_LONG = 32     # blocks
 DRIFT_RATIO = 3.0
 DRIFT_MEMORY = 300.0    # pairs
+STATE_SIZE = DRIFT_RING + 3 * (DRIFT_LAG_LONG + 1)
 
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
@@ -535,7 +535,7 @@ def _drift(x, c, ok: bool, px: float, py: float, pz: float, s: float, k: float,
     if norm == 0.0:
         return
     blocks = x[DRIFT_BLOCKS]
-    size = DRIFT_LAG_LONG + 1
+    size = DRIFT_LAG_LONG + 1   # the ring's length, in blocks
     slot = DRIFT_RING + 3 * int(blocks % size)
     x[slot], x[slot + 1], x[slot + 2] = wx / norm, wy / norm, wz / norm
     x[DRIFT_BLOCKS] = blocks + 1.0
