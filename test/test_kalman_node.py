@@ -76,6 +76,17 @@ def test_kalman_node_parameters_are_live_ranged_and_reset_restarts(ros):
     assert wait_for(lambda: node.estimator.gyro_bias == (0.0, 0.0, 0.0))
 
 
+def test_the_drift_check_is_tuned_live_and_a_factor_below_one_is_refused(ros):
+    node = ros.start(KalmanEstimatorNode)
+    assert node.estimator.params.drift_noise_factor == 10.0
+    bad = ros.set_parameters('kalman_estimator', [Parameter('drift_noise_factor', value=0.5)])
+    assert not bad[0].successful and 'drift_noise_factor' in bad[0].reason
+    assert node.estimator.params.drift_noise_factor == 10.0
+    ok = ros.set_parameters('kalman_estimator', [Parameter('drift_noise_factor', value=1.0)])
+    assert ok[0].successful
+    assert wait_for(lambda: node.estimator.params.drift_noise_factor == 1.0)
+
+
 WITHOUT_NUMBA = """
 import sys
 sys.modules['numba'] = None          # as if numba were not installed
