@@ -9,7 +9,7 @@ error e (deg), over the scored samples of each recording under --data, as
     e ≈ s·θ + τ·ω + c
 
 with θ the reference tilt (deg, unwrapped) and ω its rate (deg/s): s is the filter's scale
-against the reference, τ its lag behind it (s; negative where it lags), c an offset (deg).
+against the reference, τ its lead over it (s; negative where it lags), c an offset (deg).
 The residual RMS is the part of the error that no scale, lead or offset of the reference
 explains. The filters are the Kalman filter as shipped and the peers (bench/peers.py), the
 fixed-step ones also on the recording resampled to uniform steps where its steps vary, as
@@ -41,7 +41,7 @@ class ReferenceFit:
 
     rms: float        # deg, the whole error
     scale: float      # s, fraction of the reference angle
-    lag: float        # τ, s (negative: the estimate lags the reference)
+    lead: float       # τ, s, over the reference (negative: the estimate lags it)
     offset: float     # c, deg
     residual: float   # deg, RMS of e − s·θ − τ·ω − c
 
@@ -52,13 +52,16 @@ def reference_fit(rec: Recording, estimate: np.ndarray) -> ReferenceFit:
     if mask.sum() < 3:
         raise ValueError(f'{rec.name}: fewer than three scored samples with an estimate')
     error = np.degrees(np.angle(np.exp(1j * (estimate[mask] - rec.truth[mask]))))
-    theta = np.degrees(np.unwrap(rec.truth[mask]))
-    rate = np.gradient(theta, rec.t[mask])
+    finite = np.isfinite(rec.truth)   # the reference's angle and rate from all its samples
+    theta, rate = np.full(len(rec.t), np.nan), np.full(len(rec.t), np.nan)
+    theta[finite] = np.degrees(np.unwrap(rec.truth[finite]))
+    rate[finite] = np.gradient(theta[finite], rec.t[finite])
+    theta, rate = theta[mask], rate[mask]
     terms = np.column_stack([theta, rate, np.ones(len(theta))])
-    (scale, lag, offset), *_ = np.linalg.lstsq(terms, error, rcond=None)
-    rest = error - terms @ np.array([scale, lag, offset])
+    (scale, lead, offset), *_ = np.linalg.lstsq(terms, error, rcond=None)
+    rest = error - terms @ np.array([scale, lead, offset])
     return ReferenceFit(rms=float(np.sqrt(np.mean(error ** 2))), scale=float(scale),
-                        lag=float(lag), offset=float(offset),
+                        lead=float(lead), offset=float(offset),
                         residual=float(np.sqrt(np.mean(rest ** 2))))
 
 
@@ -72,7 +75,7 @@ def filters(rec: Recording) -> dict:
 
 def markdown(fits: dict) -> str:
     """Return fits[recording][filter] as a table, the best RMS and best residual in bold."""
-    lines = ['| recording | filter | RMS ° | scale % | lag ms | offset ° | residual ° |',
+    lines = ['| recording | filter | RMS ° | scale % | lead ms | offset ° | residual ° |',
              '| --- | --- | ---: | ---: | ---: | ---: | ---: |']
     for name, row in fits.items():
         best_rms = min(f.rms for f in row.values())
@@ -82,7 +85,7 @@ def markdown(fits: dict) -> str:
             rest = f'{fit.residual:.3f}'
             lines.append(
                 f'| {name} | {label} | {f"**{rms}**" if fit.rms == best_rms else rms} '
-                f'| {100 * fit.scale:+.2f} | {1000 * fit.lag:+.1f} | {fit.offset:+.3f} '
+                f'| {100 * fit.scale:+.2f} | {1000 * fit.lead:+.1f} | {fit.offset:+.3f} '
                 f'| {f"**{rest}**" if fit.residual == best_rest else rest} |')
     return '\n'.join(lines)
 

@@ -24,7 +24,7 @@ def sweep(rate: float = 100.0, seconds: float = 60.0) -> Recording:
     return Recording(name='sweep', t=t, gyro=zeros, accel=zeros, truth=truth)
 
 
-def test_a_known_scale_lag_and_offset_are_recovered_and_the_rest_is_the_noise():
+def test_a_known_scale_lead_and_offset_are_recovered_and_the_rest_is_the_noise():
     rec = sweep()
     theta = np.degrees(rec.truth)
     rate = np.gradient(theta, rec.t)
@@ -33,7 +33,7 @@ def test_a_known_scale_lag_and_offset_are_recovered_and_the_rest_is_the_noise():
     fit = reference_fit.reference_fit(rec, rec.truth + np.radians(error))
     mask = rec.score_mask()
     assert fit.scale == pytest.approx(0.015, abs=5e-4)
-    assert fit.lag == pytest.approx(-0.008, abs=1e-3)
+    assert fit.lead == pytest.approx(-0.008, abs=1e-3)
     assert fit.offset == pytest.approx(0.3, abs=0.02)
     assert fit.residual == pytest.approx(np.sqrt(np.mean(noise[mask] ** 2)), rel=0.02)
     assert fit.rms == pytest.approx(np.sqrt(np.mean(error[mask] ** 2)), rel=1e-9)
@@ -53,8 +53,8 @@ def test_an_estimate_that_is_nan_on_the_scored_samples_is_refused_with_the_name(
 
 
 def test_the_table_marks_the_best_rms_and_the_best_residual_of_each_recording():
-    a = reference_fit.ReferenceFit(rms=1.0, scale=0.01, lag=-0.005, offset=0.1, residual=0.2)
-    b = reference_fit.ReferenceFit(rms=0.8, scale=0.0, lag=0.0, offset=0.0, residual=0.5)
+    a = reference_fit.ReferenceFit(rms=1.0, scale=0.01, lead=-0.005, offset=0.1, residual=0.2)
+    b = reference_fit.ReferenceFit(rms=0.8, scale=0.0, lead=0.0, offset=0.0, residual=0.5)
     table = reference_fit.markdown({'rec': {'one': a, 'two': b}})
     assert '| rec | one | 1.000 | +1.00 | -5.0 | +0.100 | **0.200** |' in table
     assert '| rec | two | **0.800** | +0.00 | +0.0 | +0.000 | 0.500 |' in table
