@@ -40,7 +40,7 @@ class ReferenceFit:
     """One filter's error on one recording, split into the reference's terms and the rest."""
 
     rms: float        # deg, the whole error
-    scale: float      # s, fraction of the reference angle
+    scale: float      # s (no unit), a fraction of the reference angle
     lead: float       # τ, s, over the reference (negative: the estimate lags it)
     offset: float     # c, deg
     residual: float   # deg, RMS of e − s·θ − τ·ω − c
