@@ -60,12 +60,22 @@ def test_the_table_marks_the_best_rms_and_the_best_residual_of_each_recording():
     assert '| rec | two | **0.800** | +0.00 | +0.0 | +0.000 | 0.500 |' in table
 
 
-def test_a_filter_on_a_data_folder_is_fitted_and_printed(tmp_path, capsys):
-    write_recording(tmp_path / 'kind' / 'tilted.csv', n=600)
+def test_a_data_folder_is_fitted_and_the_fixed_step_peers_also_on_uniform_steps(
+        tmp_path, capsys, monkeypatch):
+    # the peers' packages are bench requirements, not test ones: the accelerometer's own
+    # tilt stands in for them
+    def tilt(t, gyro, accel):
+        return np.arctan2(accel[:, 1], accel[:, 2])
+    monkeypatch.setattr(reference_fit, 'PEERS', {'vqf': tilt, 'ahrs_complementary': tilt})
+    path = write_recording(tmp_path / 'kind' / 'tilted.csv', n=600)
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text(''.join(line for k, line in enumerate(lines) if k % 7 != 3))  # gaps
     assert reference_fit.main(['--data', str(tmp_path)]) == 0
-    out = capsys.readouterr().out
-    rows = [line for line in out.splitlines() if line.startswith('| kind/tilted |')]
-    assert [row.split('|')[2].strip() for row in rows][:2] == ['kalman', 'vqf']
+    rows = [line.split('|') for line in capsys.readouterr().out.splitlines()
+            if line.startswith('| kind/tilted |')]
+    assert [row[2].strip() for row in rows] == [
+        'kalman', 'vqf', 'ahrs_complementary', 'vqf@uniform', 'ahrs_complementary@uniform']
+    assert all(float(row[3].strip('* ')) < 0.5 for row in rows)
 
 
 @pytest.mark.parametrize('args, message', [
