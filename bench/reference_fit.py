@@ -30,7 +30,7 @@ sys.path.insert(0, str(HERE))
 import accuracy  # noqa: E402
 from datasets import DataError, is_uniform, load_all, resampled  # noqa: E402
 from minseg_tilt.core.kalman import TiltKalman  # noqa: E402
-from minseg_tilt.core.recordings import Recording  # noqa: E402
+from minseg_tilt.core.recordings import Recording, wrapped_error  # noqa: E402
 import numpy as np  # noqa: E402
 from peers import PEERS  # noqa: E402
 
@@ -51,7 +51,7 @@ def reference_fit(rec: Recording, estimate: np.ndarray) -> ReferenceFit:
     mask = rec.score_mask() & np.isfinite(estimate)
     if mask.sum() < 3:
         raise ValueError(f'{rec.name}: fewer than three scored samples with an estimate')
-    error = np.degrees(np.angle(np.exp(1j * (estimate[mask] - rec.truth[mask]))))
+    error = np.degrees(wrapped_error(estimate[mask], rec.truth[mask]))
     finite = np.isfinite(rec.truth)   # the reference's angle and rate from all its samples
     theta, rate = np.full(len(rec.t), np.nan), np.full(len(rec.t), np.nan)
     theta[finite] = np.degrees(np.unwrap(rec.truth[finite]))

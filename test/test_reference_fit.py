@@ -90,3 +90,13 @@ def test_no_recording_to_fit_is_one_line_and_a_nonzero_exit(tmp_path, capsys, ar
     assert reference_fit.main(args) == 1
     err = capsys.readouterr().err
     assert message.format(data=tmp_path) in err and err.count('\n') == 1
+
+
+def test_ctrl_c_during_the_fit_ends_with_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
+    def interrupted(rec):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(reference_fit, 'filters', interrupted)
+    write_recording(tmp_path / 'broad' / 'x.csv', n=600)
+    assert reference_fit.main(['--data', str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    assert err == 'reference_fit: interrupted\n'
