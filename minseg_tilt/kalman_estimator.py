@@ -73,7 +73,7 @@ KALMAN_SPECS = (
          'axis as a fraction (MPU-6050 datasheet: 3 %): gravity alone reads the same |a| in '
          'every orientation, so where |a| changes as the sensor turns the gains are learned '
          '(within 3 times this), the acceleration not explained by gravity counted as a '
-         'disturbance of scale_correlation_time; 0 (the default, or that time 0) = not learned', '1',
+         'disturbance of scale_correlation_time; 0 (or that time 0) = not learned', '1',
          KALMAN_RANGES['accel_gain_error']),
     Spec('gyro_bias_sigma', _DEFAULTS.gyro_bias_sigma, 'Uncertainty of the gyro bias before '
          'any rest (MPU-6050 datasheet zero-rate tolerance: 20 deg/s); a rest measures it',

@@ -3,13 +3,13 @@
 import dataclasses
 import math
 
-from minseg_tilt.core.kalman import KalmanParams, MPU6050_ACCEL_GAIN_TOLERANCE, TiltKalman
+from minseg_tilt.core.kalman import KalmanParams, TiltKalman
 from minseg_tilt.core.smoother import smooth
 import numpy as np
 import pytest
 
 G = 9.80665
-PARAMS = KalmanParams(gyro_full_scale=0.0, accel_gain_error=MPU6050_ACCEL_GAIN_TOLERANCE)
+PARAMS = KalmanParams(gyro_full_scale=0.0)
 
 
 def sweeping(gains=(1.0, 1.0, 1.0), seconds=300.0, period=8.0, rate=100.0, seed=4):
@@ -70,12 +70,10 @@ def test_the_learned_gains_stay_within_three_times_their_prior():
     assert f.accel_gain[1] == pytest.approx(3.0 * fast.accel_gain_error)
 
 
-@pytest.mark.parametrize('params', [KalmanParams(gyro_full_scale=0.0),
-                                    dataclasses.replace(PARAMS, accel_gain_error=0.0),
-                                    dataclasses.replace(PARAMS, scale_correlation_time=0.0)])
-def test_by_default_or_without_a_gain_prior_or_a_correlation_time_no_gain_is_learned(params):
+@pytest.mark.parametrize('off', [{'accel_gain_error': 0.0}, {'scale_correlation_time': 0.0}])
+def test_without_a_gain_prior_or_a_correlation_time_no_gain_is_learned(off):
     t, gyro, accel, _ = sweeping(gains=(1.0, 0.97, 1.0), seconds=30.0)
-    f, _ = learned(params, t, gyro, accel)
+    f, _ = learned(dataclasses.replace(PARAMS, **off), t, gyro, accel)
     assert f.accel_gain == (0.0, 0.0, 0.0)
 
 

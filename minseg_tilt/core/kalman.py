@@ -133,28 +133,6 @@ What it learns is the gyro's scale against the
 accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
 +2.5 % on pitch_slow (1.33° → 0.84°) but −0.84 % on roll_slow, where the accelerometer's own
 angle reads 2 % short of the encoder (0.64° → 0.92°).
-
-The accelerometer's gains, learned from the norm (off by default): each axis reads the
-specific force with a gain error of its own (σ_a, accel_gain_error, the prior standard
-deviation: 0.03 for the MPU-6050 datasheet's ±3 % initial calibration tolerance). Where the tilt axes' gains differ, atan2(a_y, a_z)
-is off by up to half their difference at 45° (the Song roll trials: a_y reads 3 % short
-against a_z, which the norm shows: |a| falls by 3 % from level to on its side, and makes
-the accelerometer's angle read 2 % short of the encoder over the sweeps), and the learned
-gyro scale follows it. Gravity alone reads the same |a| whatever the orientation, so the
-filter reads a as (1 + δ)·a per axis (after the offsets) and learns δ from every sample:
-1 − |m|² ≈ 2·Σ m_i²·(δ_true,i − δ_i), m the reading so corrected in g, in a scalar Kalman
-update of δ and its 3 × 3 covariance P_δ (start σ_a²·I), with the noise of m's update (the
-disturbance power s counted with the same correlation time τ_c; 2·| |a| − g |/g is the
-change of |m|², so 4 times it). An axis that points nowhere near gravity learns nothing;
-a sensor that never turns learns only the gain along gravity, which changes no tilt.
-δ stays within 3·σ_a (and ±50 %); a live change of σ_a or τ_c learns it anew, and
-σ_a = 0 or τ_c = 0 turns it off. With σ_a = 0.03, on Song roll_slow it learns the mismatch
-of the offline fit (a_y/a_z 1.03) in about 300 s (0.956° → 0.858°); on BROAD (calibrated
-sensors) every gain stays within 1 % and the scores within ±0.012°. The default is off
-because the rule that decides it (bench/crossval.py, `gains`) picks off on the public
-recordings: their median rises by 0.001°. A shorter correlation time learns the Song gains
-faster but takes the lever arm's accelerations, which change |a| with the motion, for
-gains elsewhere (docs/accuracy.md).
 """
 
 from collections.abc import Sequence
@@ -177,8 +155,7 @@ MPU6050_GYRO_FULL_SCALE = math.radians(250.0)                # rad/s, the lab's 
 MPU6050_GYRO_SCALE_ERROR = 0.03
 # datasheet: initial zero-rate output tolerance ±20 °/s (the bias before any calibration)
 MPU6050_GYRO_BIAS_TOLERANCE = math.radians(20.0)
-# datasheet: accelerometer initial calibration tolerance ±3 % (of each axis's sensitivity),
-# the accel_gain_error that learns the MPU-6050's gains (off by default: bench/crossval.py)
+# datasheet: accelerometer initial calibration tolerance ±3 % (of each axis's sensitivity)
 MPU6050_ACCEL_GAIN_TOLERANCE = 0.03
 
 # Valid range of each parameter (inclusive), shared by the core and the ROS descriptors.
@@ -236,7 +213,7 @@ class KalmanParams:
     max_gap: float = 0.5          # s; a longer stamp gap is not integrated
     scale_correlation_time: float = 30.0   # s, τ_c (crossval); 0 = scale not learned
     drift_noise_factor: float = 10.0   # on N_g where the gyro frame drifts (crossval); 1 = off
-    accel_gain_error: float = 0.0   # σ_a, fraction (MPU-6050: 0.03); 0 = not learned (crossval)
+    accel_gain_error: float = MPU6050_ACCEL_GAIN_TOLERANCE     # σ_a, fraction; 0 = not learned
 
     def __post_init__(self) -> None:
         for name, (low, high) in KALMAN_RANGES.items():

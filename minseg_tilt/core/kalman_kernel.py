@@ -287,12 +287,9 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     first after a gap: dt is then 0); gyro in rad/s, accel in m/s², sensor frame.
     """
     g = c[GRAVITY]
-    ay -= c[ACCEL_BIAS_Y]
-    az -= c[ACCEL_BIAS_Z]
-    if c[GAIN_ERROR] > 0.0:   # read with the learned gains, (1 + δ)·a
-        ax *= 1.0 + x[GAIN]
-        ay *= 1.0 + x[GAIN + 1]
-        az *= 1.0 + x[GAIN + 2]
+    ax *= 1.0 + x[GAIN]
+    ay = (ay - c[ACCEL_BIAS_Y]) * (1.0 + x[GAIN + 1])
+    az = (az - c[ACCEL_BIAS_Z]) * (1.0 + x[GAIN + 2])
     # measurement: the specific force in g, and | |a| − g |² (m²/s⁴)
     mx, my, mz = ax / g, ay / g, az / g
     excess = math.sqrt(ax * ax + ay * ay + az * az) - g
