@@ -69,12 +69,6 @@ KALMAN_SPECS = (
          'much at 32 s), the gains take the gyro noise density times this factor; 1 = the '
          'datasheet density always (the drift check off)', '1',
          KALMAN_RANGES['drift_noise_factor']),
-    Spec('accel_gain_error', _DEFAULTS.accel_gain_error, 'Accelerometer gain error of each '
-         'axis as a fraction (MPU-6050 datasheet: 3 %): gravity alone reads the same |a| in '
-         'every orientation, so where |a| changes as the sensor turns the gains are learned '
-         '(within 3 times this), the acceleration not explained by gravity counted as a '
-         'disturbance of scale_correlation_time; 0 (or that time 0) = not learned', '1',
-         KALMAN_RANGES['accel_gain_error']),
     Spec('gyro_bias_sigma', _DEFAULTS.gyro_bias_sigma, 'Uncertainty of the gyro bias before '
          'any rest (MPU-6050 datasheet zero-rate tolerance: 20 deg/s); a rest measures it',
          'rad/s', KALMAN_RANGES['gyro_bias_sigma']),

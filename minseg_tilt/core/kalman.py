@@ -155,8 +155,6 @@ MPU6050_GYRO_FULL_SCALE = math.radians(250.0)                # rad/s, the lab's 
 MPU6050_GYRO_SCALE_ERROR = 0.03
 # datasheet: initial zero-rate output tolerance ±20 °/s (the bias before any calibration)
 MPU6050_GYRO_BIAS_TOLERANCE = math.radians(20.0)
-# datasheet: accelerometer initial calibration tolerance ±3 % (of each axis's sensitivity)
-MPU6050_ACCEL_GAIN_TOLERANCE = 0.03
 
 # Valid range of each parameter (inclusive), shared by the core and the ROS descriptors.
 KALMAN_RANGES = {
@@ -182,7 +180,6 @@ KALMAN_RANGES = {
     'max_gap': (0.001, 3600.0),                # s
     'scale_correlation_time': (0.0, 100.0),    # s; 0 = the gyro's scale is not learned
     'drift_noise_factor': (1.0, 1000.0),       # 1 = the drift check is off
-    'accel_gain_error': (0.0, 0.2),            # fraction; 0 = the gains are not learned
 }
 
 
@@ -213,7 +210,6 @@ class KalmanParams:
     max_gap: float = 0.5          # s; a longer stamp gap is not integrated
     scale_correlation_time: float = 30.0   # s, τ_c (crossval); 0 = scale not learned
     drift_noise_factor: float = 10.0   # on N_g where the gyro frame drifts (crossval); 1 = off
-    accel_gain_error: float = MPU6050_ACCEL_GAIN_TOLERANCE     # σ_a, fraction; 0 = not learned
 
     def __post_init__(self) -> None:
         for name, (low, high) in KALMAN_RANGES.items():
@@ -244,7 +240,6 @@ def coefficients(p: KalmanParams) -> np.ndarray:
     c[kernel.FOLLOW_TIME] = p.bias_follow_time
     c[kernel.SCALE_CORRELATION] = p.scale_correlation_time
     c[kernel.DRIFT_NOISE_FACTOR] = p.drift_noise_factor
-    c[kernel.GAIN_ERROR] = p.accel_gain_error
     return c
 
 
@@ -255,7 +250,6 @@ def initial_state(p: KalmanParams) -> np.ndarray:
     x[kernel.BIAS_VAR] = p.gyro_bias_sigma ** 2
     x[kernel.DRIFT_FACTOR] = 1.0
     start_scale(x, p.gyro_scale_error)
-    start_gains(x, p.accel_gain_error)
     return x
 
 
@@ -266,12 +260,6 @@ def start_scale(x, scale_error: float) -> None:
         x[index] = 0.0
     for index in (kernel.SCALE_VAR, *(i + 1 for i in saved)):
         x[index] = scale_error ** 2
-
-
-def start_gains(x, gain_error: float) -> None:
-    """Set δ = 0 and P_δ = σ_a²·I (σ_a = gain_error) in state x."""
-    x[kernel.GAIN:kernel.GAIN + 3] = [0.0, 0.0, 0.0]
-    x[kernel.GAIN_VAR:kernel.GAIN_VAR + 6] = [gain_error ** 2] * 3 + [0.0] * 3
 
 
 def warm_up() -> None:
@@ -318,9 +306,6 @@ class TiltKalman(_TiltEstimator):
                 # the scale is learned anew under the new prior (or not at all), and a clip
                 # found later restores that start, not the old scale
                 start_scale(self._state, value.gyro_scale_error)
-            if (old.accel_gain_error, old.scale_correlation_time) != (
-                    value.accel_gain_error, value.scale_correlation_time):
-                start_gains(self._state, value.accel_gain_error)
 
     def reset(self) -> None:
         """Restart: forget the up direction and the learned bias."""
@@ -338,11 +323,6 @@ class TiltKalman(_TiltEstimator):
     def gyro_scale(self) -> float:
         """Return m, the gyro's learned scale-factor error (the rate is (1 + m)·(ω − b_r))."""
         return float(self._state[kernel.SCALE])
-
-    @property
-    def accel_gain(self) -> tuple[float, float, float]:
-        """Return δ, the accelerometer's learned gain errors (x y z; read as (1 + δ)·a)."""
-        return tuple(float(d) for d in self._state[kernel.GAIN:kernel.GAIN + 3])
 
     def update(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> float | None:
         """Filter one sample (t s, gyro rad/s, accel m/s², x y z); return θ (rad) or None."""

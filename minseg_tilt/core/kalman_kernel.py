@@ -81,11 +81,7 @@ DRIFT_SHORT = 146   # rad², the mean squared turn between blocks DRIFT_LAG_SHOR
 DRIFT_LONG = 147    # rad², the same DRIFT_LAG_LONG apart
 DRIFT_PAIRS = 148   # (2) pairs in each mean (its memory: at most DRIFT_MEMORY)
 DRIFT_FACTOR = 150  # the factor on N_g the gains use now (1 until the check finds a drift)
-# the accelerometer's gains, learned from | |a| − g | (:func:`_learn_gains`): a is read as
-# (1 + δ)·a per axis; P_δ, what is not known of δ, a symmetric 3 × 3 matrix
-GAIN = 151          # (3) δ, fraction
-GAIN_VAR = 154      # (6) P_δ: xx, yy, zz, xy, xz, yz
-DRIFT_RING = 160    # (3·(DRIFT_LAG_LONG + 1)) block directions, a ring (STATE_SIZE below)
+DRIFT_RING = 151    # (3·(DRIFT_LAG_LONG + 1)) block directions, a ring (STATE_SIZE below)
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
@@ -173,8 +169,7 @@ CLIP_DETECTION = 15   # 1 = find the clipping level from the data when SATURATIO
 FOLLOW_TIME = 16      # s: before any rest, b_r,x follows the learned b_x with it (0 = never)
 SCALE_CORRELATION = 17   # τ_c, s: the disturbance's correlation time in m's update; 0 = off
 DRIFT_NOISE_FACTOR = 18  # the factor on N_g where the drift check finds a drift (1 = off)
-GAIN_ERROR = 19       # σ_a: the accelerometer's per-axis gain error (fraction); 0 = not learned
-COEFFICIENT_SIZE = 20
+COEFFICIENT_SIZE = 19
 
 
 @njit
@@ -287,9 +282,8 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     first after a gap: dt is then 0); gyro in rad/s, accel in m/s², sensor frame.
     """
     g = c[GRAVITY]
-    ax *= 1.0 + x[GAIN]
-    ay = (ay - c[ACCEL_BIAS_Y]) * (1.0 + x[GAIN + 1])
-    az = (az - c[ACCEL_BIAS_Z]) * (1.0 + x[GAIN + 2])
+    ay -= c[ACCEL_BIAS_Y]
+    az -= c[ACCEL_BIAS_Z]
     # measurement: the specific force in g, and | |a| − g |² (m²/s⁴)
     mx, my, mz = ax / g, ay / g, az / g
     excess = math.sqrt(ax * ax + ay * ay + az * az) - g
@@ -496,44 +490,9 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
         x[F + 2] += jfz * change
     x[U], x[U + 1], x[U + 2] = ux, uy, uz
     x[B], x[B + 1], x[B + 2] = bx, by, bz
-    if ok and tau > 0.0 and c[GAIN_ERROR] > 0.0:
-        _learn_gains(x, c, mx, my, mz, power, dt)
     if c[DRIFT_NOISE_FACTOR] != 1.0:
         _drift(x, c, ok, px, py, pz, s, k, kappa, clock)
     return math.atan2(uy, uz)
-
-
-@njit
-def _learn_gains(x, c, mx: float, my: float, mz: float, power: float, dt: float) -> None:
-    """
-    Learn the accelerometer's gains δ from one reading m = (1 + δ)·a/g (in g, δ as read).
-
-    Whatever the orientation, gravity alone reads |a| = g: where the axes' gains differ, |a|
-    changes as the sensor turns, and 1 − |m|² ≈ 2·Σ m_i²·(δ_true,i − δ_i) measures them (a
-    scalar Kalman update of δ and P_δ). The disturbance is what else moves |a|: its per-sample
-    variance is 4 times that of a/g in m's update (2·| |a| − g |/g is the change of |m|²).
-    """
-    g = c[GRAVITY]
-    tau = c[SCALE_CORRELATION]
-    noise = 4.0 * (c[ACCEL_NOISE] * c[ACCEL_NOISE] + 2.0 * tau * power) / (dt * g * g)
-    hx, hy, hz = 2.0 * mx * mx, 2.0 * my * my, 2.0 * mz * mz
-    pxx, pyy, pzz = x[GAIN_VAR], x[GAIN_VAR + 1], x[GAIN_VAR + 2]
-    pxy, pxz, pyz = x[GAIN_VAR + 3], x[GAIN_VAR + 4], x[GAIN_VAR + 5]
-    qx = pxx * hx + pxy * hy + pxz * hz   # P_δ·h
-    qy = pxy * hx + pyy * hy + pyz * hz
-    qz = pxz * hx + pyz * hy + pzz * hz
-    expected = hx * qx + hy * qy + hz * qz + noise   # the innovation's variance
-    innovation = (1.0 - (mx * mx + my * my + mz * mz)) / expected
-    bound = min(SCALE_BOUND * c[GAIN_ERROR], MAX_SCALE)
-    x[GAIN] = min(max(x[GAIN] + qx * innovation, -bound), bound)
-    x[GAIN + 1] = min(max(x[GAIN + 1] + qy * innovation, -bound), bound)
-    x[GAIN + 2] = min(max(x[GAIN + 2] + qz * innovation, -bound), bound)
-    x[GAIN_VAR] = pxx - qx * qx / expected
-    x[GAIN_VAR + 1] = pyy - qy * qy / expected
-    x[GAIN_VAR + 2] = pzz - qz * qz / expected
-    x[GAIN_VAR + 3] = pxy - qx * qy / expected
-    x[GAIN_VAR + 4] = pxz - qx * qz / expected
-    x[GAIN_VAR + 5] = pyz - qy * qz / expected
 
 
 @njit
@@ -768,15 +727,14 @@ def run(x, c, ok, dt, gyro, accel, angle, bias) -> None:
 
 @njit
 def run_figures(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bias_yz,
-                scale, gain) -> None:
+                scale) -> None:
     """
     Run :func:`step` over every sample as :func:`run`, writing what the smoother reads.
 
     θ (N,) rad, the learned x bias b_x (N,) rad/s, P_b (N,) rad²/s², the x rest bias b_r,x
-    (N,) rad/s, the learned y and z biases (N, 2) rad/s, the learned scale m (N,) and the
-    learned accelerometer gains δ (N, 3) after each sample. It lives here, beside step,
-    because numba's cache of a compiled caller is not refreshed when a function it inlines
-    from another file changes.
+    (N,) rad/s, the learned y and z biases (N, 2) rad/s and the learned scale m (N,) after
+    each sample. It lives here, beside step, because numba's cache of a compiled caller is
+    not refreshed when a function it inlines from another file changes.
     """
     for i in range(len(dt)):
         angle[i] = step(x, c, ok[i], dt[i], gyro[i, 0], gyro[i, 1], gyro[i, 2],
@@ -787,9 +745,6 @@ def run_figures(x, c, ok, dt, gyro, accel, angle, bias, bias_var, rest_bias, bia
         bias_yz[i, 0] = x[B + 1]
         bias_yz[i, 1] = x[B + 2]
         scale[i] = x[SCALE]
-        gain[i, 0] = x[GAIN]
-        gain[i, 1] = x[GAIN + 1]
-        gain[i, 2] = x[GAIN + 2]
 
 
 @njit

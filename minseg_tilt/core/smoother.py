@@ -245,8 +245,7 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     if len(kept) == 0:
         return Smoothed(tilt, std, forward, backward)
     ahead = PassRun(*(values[finite] for values in (
-        ahead.tilt, ahead.bias, ahead.bias_var, ahead.rest_bias, ahead.bias_yz, ahead.scale,
-        ahead.gain)))
+        ahead.tilt, ahead.bias, ahead.bias_var, ahead.rest_bias, ahead.bias_yz, ahead.scale)))
     forward[kept] = ahead.tilt
     tk, rate, a = t[kept], gyro[kept], accel[kept]
     seed, last, dt = _stretches(tk, p)
@@ -280,11 +279,9 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     variance_f = scale * model_f + drift_f
     variance_b = scale * model_b + drift_b
     combined = np.where(both, variance_f * variance_b / (variance_f + variance_b), variance_f)
-    # the tilt: the gyro less the bias of both passes, the accelerometer path both ways, on
-    # the specific force less the offsets and read with the gains the passes learned
-    gains = 1.0 + _learned_gains(ahead, behind)
-    a = (a - np.array([0.0, p.accel_bias_y, p.accel_bias_z])) * gains
-    accel_tilt = np.arctan2(a[:, 1], a[:, 2])
+    # the tilt: the gyro less the bias of both passes, the accelerometer path both ways
+    offsets = np.array([0.0, p.accel_bias_y, p.accel_bias_z])
+    accel_tilt = np.arctan2(a[:, 1] - offsets[1], a[:, 2] - offsets[2])
     bias_variances = _bias_variances(
         (ahead.tilt, backward_kept), (_counts(seed), _counts(start_b[reverse])[reverse]),
         (ahead.bias_var, behind.bias_var[reverse]), accel_tilt,
@@ -292,14 +289,14 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     bias = _smoothed_bias(ahead, behind, both, *bias_variances)
     # a clipped rate is integrated as read; what it missed, (F·dt)² a step, the
     # accelerometer works off (the disturbance power (|a| − g)² about each sample over T_w)
-    excess = (np.linalg.norm(a, axis=1) - p.gravity) ** 2
+    excess = (np.linalg.norm(a - offsets, axis=1) - p.gravity) ** 2
     power = _window_mean(excess, np.ones(len(kept)),
                          max(1, int(round(0.5 * p.disturbance_window / float(np.median(dt))))))
     accel_var = (p.accel_noise_density ** 2 / dt + power) / p.gravity ** 2
     missed = np.empty(len(dt))
     kernel.unread_turns(rate, dt, seed, missed)
     missed += np.where(clipped_f, (p.gyro_full_scale * dt) ** 2, 0.0)
-    tilt_kept = zero_phase_tilt(rate - bias, a, dt, seed, p, missed, accel_var)
+    tilt_kept = zero_phase_tilt(rate - bias, a - offsets, dt, seed, p, missed, accel_var)
     _bridge(tilt_kept, combined, clipped_f, np.cumsum(seed), clock, (rate - bias)[:, 0], dt,
             p)
     # the accelerometer's disturbance as the model sees it: white, of the residual's power
@@ -327,7 +324,6 @@ class PassRun:
     rest_bias: np.ndarray   # (N,) rad/s, the rest bias b_r,x the pre-filter turns with
     bias_yz: np.ndarray     # (N, 2) rad/s, the learned y and z gyro biases
     scale: np.ndarray       # (N,) the learned gyro scale-factor error m (fraction)
-    gain: np.ndarray        # (N, 3) the learned accelerometer gain errors δ (fraction)
 
 
 def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
@@ -343,14 +339,14 @@ def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     steps, dt = classify_steps(t, params.sample_time, params.max_gap)
     used = np.flatnonzero(steps <= Step.RESTART)
     out = ([np.full(n, np.nan) for _ in range(4)] + [np.full((n, 2), np.nan)]
-           + [np.full(n, np.nan), np.full((n, 3), np.nan)])
+           + [np.full(n, np.nan)])
     if len(used) == 0:
         return PassRun(*out)
     x, c = initial_state(params), coefficients(params)
     if not COMPILED:
         x, c = x.tolist(), c.tolist()
     figures = ([np.empty(len(used)) for _ in range(4)] + [np.empty((len(used), 2))]
-               + [np.empty(len(used)), np.empty((len(used), 3))])
+               + [np.empty(len(used))])
     kernel.run_figures(x, c, steps[used] == Step.OK, dt[used],
                        np.ascontiguousarray(gyro[used]), np.ascontiguousarray(accel[used]),
                        *figures)
@@ -363,12 +359,6 @@ def _learned_scale(ahead: PassRun, behind: PassRun) -> float:
     """Return the size of the gyro scale-factor error m (fraction) the passes learned, RMS."""
     learned = [run.scale[np.isfinite(run.scale)] for run in (ahead, behind)]
     return float(np.sqrt(np.mean([values[-1] ** 2 for values in learned if len(values)])))
-
-
-def _learned_gains(ahead: PassRun, behind: PassRun) -> np.ndarray:
-    """Return the accelerometer gain errors δ (3,) both passes learned: their last, averaged."""
-    learned = [run.gain[np.all(np.isfinite(run.gain), axis=1)] for run in (ahead, behind)]
-    return np.mean([values[-1] for values in learned if len(values)], axis=0)
 
 
 def _smoothed_bias(ahead: PassRun, behind: PassRun, both: np.ndarray, variance_f: np.ndarray,
