@@ -7,7 +7,7 @@ from minseg_tilt.core.estimators import (accel_lowpass, AccelTilt, Complementary
                                          time_constant, wrap_angle)
 from minseg_tilt.core.scaling import (accel_counts_per_m_s2, gyro_counts_per_rad_s,
                                       STANDARD_GRAVITY, temperature_celsius)
-from minseg_tilt.core.timing import classify_steps, SampleTimer, Step
+from minseg_tilt.core.timing import classify_steps, finite_samples, SampleTimer, Step
 import numpy as np
 import pytest
 from scipy import signal
@@ -234,6 +234,15 @@ def test_batch_classifies_stamps_as_the_timer_does():
     np.testing.assert_allclose(dt, [d for _, d in expected])
     assert steps.tolist() == [Step.FIRST, Step.OK, Step.NONPOSITIVE, Step.NONPOSITIVE, Step.OK,
                               Step.GAP, Step.RESTART, Step.GAP, Step.OK]
+
+
+def test_a_sample_with_any_one_value_not_finite_is_marked_and_only_that_sample():
+    t, gyro, accel = np.arange(8.0), np.ones((8, 3)), np.ones((8, 3))
+    t[0] = np.nan
+    gyro[1, 0], gyro[2, 1], gyro[3, 2] = np.inf, np.nan, -np.inf
+    accel[4, 0], accel[5, 1], accel[6, 2] = np.nan, np.inf, np.nan
+    assert finite_samples(t, gyro, accel).tolist() == [False] * 7 + [True]
+    assert finite_samples(t[7:], gyro[7:], accel[7:]).tolist() == [True]
 
 
 @pytest.mark.parametrize('alpha,ts', [(0.9, 0.025), (0.98, 0.04), (0.5, 0.01)])

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import math
 
 from minseg_tilt.core.scaling import INT16_MAX, INT16_MIN, STANDARD_GRAVITY
+from minseg_tilt.core.timing import finite_samples
 import numpy as np
 
 
@@ -146,7 +147,7 @@ def calibrate(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, *,
         raise CalibrationError(
             f'only {len(t)} samples arrived, at least {limits.min_samples} are needed: '
             'is the driver running and the board streaming?')
-    finite = np.isfinite(t) & np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1)
+    finite = finite_samples(t, gyro, accel)
     if not finite.all():
         raise CalibrationError(f'{int((~finite).sum())} samples have non-finite values')
     saturated = saturated_samples(np.hstack((to_counts(gyro, gyro_counts_per_unit),

@@ -18,7 +18,7 @@ import math
 
 from minseg_tilt.core.recursion import linear_recursion
 from minseg_tilt.core.scaling import SATURATION_FRACTION, STANDARD_GRAVITY
-from minseg_tilt.core.timing import classify_steps, is_finite, SampleTimer, Step
+from minseg_tilt.core.timing import classify_steps, finite_samples, is_finite, SampleTimer, Step
 import numpy as np
 from scipy import signal
 
@@ -264,8 +264,7 @@ class ComplementaryFilter(_TiltEstimator):
         gyro = np.asarray(gyro, dtype=float)
         accel = np.asarray(accel, dtype=float)
         out = np.full(len(t), np.nan)
-        finite = np.isfinite(t) & np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1)
-        used = np.flatnonzero(finite & _usable_accel_mask(t, accel, p))
+        used = np.flatnonzero(finite_samples(t, gyro, accel) & _usable_accel_mask(t, accel, p))
         steps, dt = classify_steps(t[used], p.sample_time, p.max_gap)
         kept_mask = steps <= Step.RESTART
         kept = used[kept_mask]

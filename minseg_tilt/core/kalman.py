@@ -143,7 +143,7 @@ from minseg_tilt.core import kalman_kernel as kernel
 from minseg_tilt.core.compiled import COMPILED
 from minseg_tilt.core.estimators import _TiltEstimator
 from minseg_tilt.core.scaling import SATURATION_FRACTION, STANDARD_GRAVITY
-from minseg_tilt.core.timing import classify_steps, is_finite, Step
+from minseg_tilt.core.timing import classify_steps, finite_samples, is_finite, Step
 import numpy as np
 
 # MPU-6050 datasheet (PS-MPU-6000A rev 3.4): rate noise spectral density 0.005 °/s/√Hz,
@@ -357,27 +357,32 @@ class TiltKalman(_TiltEstimator):
         t = np.asarray(t, dtype=float)
         gyro = np.asarray(gyro, dtype=float)
         accel = np.asarray(accel, dtype=float)
-        angle = np.full(len(t), np.nan)
-        bias = np.full((len(t), 3), np.nan)
-        finite = np.isfinite(t) & np.all(np.isfinite(gyro), 1) & np.all(np.isfinite(accel), 1)
         zero = ((accel[:, 0] == 0.0) & (accel[:, 1] == p.accel_bias_y)
                 & (accel[:, 2] == p.accel_bias_z))
-        used = np.flatnonzero(finite & ~zero)
+        used = np.flatnonzero(finite_samples(t, gyro, accel) & ~zero)
         steps, dt = classify_steps(t[used], p.sample_time, p.max_gap)
         kept = used[steps <= Step.RESTART]
         ok = steps[steps <= Step.RESTART] == Step.OK
         dt = dt[steps <= Step.RESTART]
+        # every sample filtered (the usual case): the arrays are used as they are, no copies
+        every = len(kept) == len(t)
+        gyro_kept = gyro if every else gyro[kept]
+        accel_kept = accel if every else accel[kept]
         x, c = initial_state(p), coefficients(p)
         out_angle, out_bias = np.empty(len(kept)), np.empty((len(kept), 3))
         if COMPILED:
-            kernel.run(x, c, ok, dt, np.ascontiguousarray(gyro[kept]),
-                       np.ascontiguousarray(accel[kept]), out_angle, out_bias)
+            kernel.run(x, c, ok, dt, np.ascontiguousarray(gyro_kept),
+                       np.ascontiguousarray(accel_kept), out_angle, out_bias)
         else:
             x, c = x.tolist(), c.tolist()
             for i, (ok_i, dt_i, (gx, gy, gz), (ax, ay, az)) in enumerate(zip(
-                    ok.tolist(), dt.tolist(), gyro[kept].tolist(), accel[kept].tolist())):
+                    ok.tolist(), dt.tolist(), gyro_kept.tolist(), accel_kept.tolist())):
                 out_angle[i] = kernel.step(x, c, ok_i, dt_i, gx, gy, gz, ax, ay, az)
                 out_bias[i] = x[kernel.B:kernel.B + 3]
+        if every:
+            return out_angle, out_bias
+        angle = np.full(len(t), np.nan)
+        bias = np.full((len(t), 3), np.nan)
         angle[kept] = out_angle
         bias[kept] = out_bias
         return angle, bias

@@ -95,7 +95,7 @@ from minseg_tilt.core.estimators import wrap_angle
 from minseg_tilt.core.kalman import coefficients, initial_state, KALMAN_RANGES
 from minseg_tilt.core.kalman import KalmanParams
 from minseg_tilt.core.scaling import SATURATION_FRACTION
-from minseg_tilt.core.timing import classify_steps, Step
+from minseg_tilt.core.timing import classify_steps, finite_samples, Step
 import numpy as np
 
 CONSISTENCY_WINDOW = 10.0  # filter time constants 1/k₁ over which ⟨d²⟩ is averaged
@@ -583,7 +583,7 @@ def _usable(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     of them it integrates or restarts on is for its step rules (:func:`run_pass`).
     """
     a = accel - np.array([0.0, p.accel_bias_y, p.accel_bias_z])
-    finite = np.isfinite(t) & np.all(np.isfinite(gyro), 1) & np.all(np.isfinite(accel), 1)
+    finite = finite_samples(t, gyro, accel)
     return np.flatnonzero(finite & np.any(a != 0.0, axis=1))
 
 
