@@ -361,9 +361,8 @@ class TiltKalman(_TiltEstimator):
                 & (accel[:, 2] == p.accel_bias_z))
         used = np.flatnonzero(finite_samples(t, gyro, accel) & ~zero)
         steps, dt = classify_steps(t[used], p.sample_time, p.max_gap)
-        kept = used[steps <= Step.RESTART]
-        ok = steps[steps <= Step.RESTART] == Step.OK
-        dt = dt[steps <= Step.RESTART]
+        filtered = steps <= Step.RESTART   # seeds and integrated steps
+        kept, ok, dt = used[filtered], steps[filtered] == Step.OK, dt[filtered]
         # every sample filtered (the usual case): the arrays are used as they are, no copies
         every = len(kept) == len(t)
         gyro_kept = gyro if every else gyro[kept]
