@@ -58,6 +58,7 @@ JOINT = {'accel_lowpass_time': (0.6, 1.2, 2.0), 'gyro_bias_walk': WALKS,
          'bias_follow_time': (0.0, 20.0, 60.0)}
 SCALE = {'scale_correlation_time': (0.0, 3.0, 10.0, 30.0, 100.0)}
 DRIFT = {'drift_noise_factor': (1.0, 3.0, 10.0, 30.0)}
+GAINS = {'accel_gain_error': (0.0, 0.03)}   # off, or the MPU-6050 datasheet's tolerance
 STILL, SMOOTHER = 'still-bound', 'smoother-bound'
 # rule name -> (candidate grid, constraints): STILL, a candidate must keep the simulated
 # still session within STILL_LIMIT of the optimal bound (the third target, checked
@@ -73,6 +74,7 @@ RULES = {
     'scale': (SCALE, ()),
     'scale, still-bound, smoother-bound': (SCALE, (STILL, SMOOTHER)),
     'drift, still-bound, smoother-bound': (DRIFT, (STILL, SMOOTHER)),
+    'gains, still-bound, smoother-bound': (GAINS, (STILL, SMOOTHER)),
 }
 STILL_LIMIT = 1.10
 SIM_RATE = 100.0   # Hz, as bench/accuracy.py's default

@@ -36,6 +36,7 @@ kalman_estimator:
     gyro_scale_error: 0.03                      # MPU-6050 sensitivity tolerance 3 %
     scale_correlation_time: 30.0                # s; gyro scale learned, 0 = off; crossval rule
     drift_noise_factor: 10.0                    # on N_g where the gyro drifts; 1 = off; crossval rule
+    accel_gain_error: 0.03                      # MPU-6050 accelerometer gain tolerance 3 %; 0 = off
     gyro_bias_sigma: 0.3490658503988659         # rad/s = 20 deg/s, MPU-6050 ZRO tolerance
     gyro_full_scale: 4.363323129985824          # rad/s = 250 deg/s (driver gyro_full_scale_dps)
     gravity: 9.80665                            # m/s^2

@@ -69,6 +69,11 @@ KALMAN_SPECS = (
          'much at 32 s), the gains take the gyro noise density times this factor; 1 = the '
          'datasheet density always (the drift check off)', '1',
          KALMAN_RANGES['drift_noise_factor']),
+    Spec('accel_gain_error', _DEFAULTS.accel_gain_error, 'Tolerance of each accelerometer '
+         "axis's gain (MPU-6050 datasheet: 3 %), the prior of the gains learned from the "
+         'size of the specific force averaged every 2 s in the gyro-propagated frame; 0 = '
+         'the gains are not learned (a live change learns them anew)', '1',
+         KALMAN_RANGES['accel_gain_error']),
     Spec('gyro_bias_sigma', _DEFAULTS.gyro_bias_sigma, 'Uncertainty of the gyro bias before '
          'any rest (MPU-6050 datasheet zero-rate tolerance: 20 deg/s); a rest measures it',
          'rad/s', KALMAN_RANGES['gyro_bias_sigma']),

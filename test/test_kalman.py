@@ -161,10 +161,12 @@ def test_a_still_sensor_or_one_turning_about_the_vertical_learns_no_scale(turn_a
 
 def test_the_scale_sensitivity_is_the_finite_difference_of_the_estimate():
     # J = ∂u/∂m as the kernel carries it; without the bias terms (no bias learned, no rest)
-    # it is the exact derivative, which the kernel's J leaves them out of
+    # it is the exact derivative, which the kernel's J leaves them out of (and the
+    # accelerometer gains, learned in a frame the scale turns too)
     t, gyro, accel, _ = swinging_with_scale_error(rest_s=1.0, swing_s=20.0, bias=0.0)
     params = KalmanParams(gyro_full_scale=0.0, scale_correlation_time=0.0, gyro_bias_walk=0.0,
-                          gyro_bias_sigma=0.0, bias_follow_time=0.0, rest_gyro_threshold=0.0)
+                          gyro_bias_sigma=0.0, bias_follow_time=0.0, rest_gyro_threshold=0.0,
+                          accel_gain_error=0.0)
     c = coefficients(params)
     base, moved = initial_state(params), initial_state(params)
     moved[kernel.SCALE] = 1e-6

@@ -87,6 +87,17 @@ def test_the_drift_check_is_tuned_live_and_a_factor_below_one_is_refused(ros):
     assert wait_for(lambda: node.estimator.params.drift_noise_factor == 1.0)
 
 
+def test_the_accelerometer_gain_tolerance_is_tuned_live_and_one_past_its_range_is_refused(ros):
+    node = ros.start(KalmanEstimatorNode)
+    assert node.estimator.params.accel_gain_error == 0.03
+    bad = ros.set_parameters('kalman_estimator', [Parameter('accel_gain_error', value=0.5)])
+    assert not bad[0].successful and 'accel_gain_error' in bad[0].reason
+    assert node.estimator.params.accel_gain_error == 0.03
+    ok = ros.set_parameters('kalman_estimator', [Parameter('accel_gain_error', value=0.0)])
+    assert ok[0].successful
+    assert wait_for(lambda: node.estimator.params.accel_gain_error == 0.0)
+
+
 WITHOUT_NUMBA = """
 import sys
 sys.modules['numba'] = None          # as if numba were not installed

@@ -132,7 +132,21 @@ snapshot taken since.
 What it learns is the gyro's scale against the
 accelerometer's: on BROAD −0.15 … +0.25 % (BROAD 21: 1.20° → 0.95°), on the Song MPU-6050
 +2.5 % on pitch_slow (1.33° → 0.84°) but −0.84 % on roll_slow, where the accelerometer's own
-angle reads 2 % short of the encoder (0.64° → 0.92°).
+angle reads 2 % short of the encoder (0.64° → 0.92°) until the accelerometer's own gains
+are learned (+0.08 % and 0.66° with them).
+
+The accelerometer's own per-axis gains: the filter reads a as (1 + δ)·a (each axis) and
+learns δ (prior σ_a, 3 % on the MPU-6050 datasheet) from the size of the specific force
+averaged over blocks of 2 s in the gyro-propagated frame, F = Σ A·m / n. For any motion
+whose velocity stays bounded the body's own accelerations average out there, so |F| = 1
+(in g) with the right gains, whatever the motion; 1 − |F|² = H·Δδ, H_i = 2·F·G_i (G_i
+the block's average of A·e_i·r_i, r the reading), is a scalar Kalman update of δ and its
+3 × 3 covariance once a block, its noise the white noise of F, 2·N_a²/(g²·T), and the
+spread of |m| over the block (the size of the motion's accelerations along gravity). A
+block with a clipped sample or a seed teaches nothing; δ stays within 3·σ_a and is a
+constant of the sensor (a live change of σ_a learns it anew). Song roll_slow needs it: its
+accelerometer reads a_y/a_z 3 % apart, which the gyro scale learning took for the gyro's
+(0.956° → 0.662°).
 """
 
 from collections.abc import Sequence
@@ -153,6 +167,8 @@ MPU6050_ACCEL_NOISE_DENSITY = 400e-6 * STANDARD_GRAVITY      # m/s²/√Hz
 MPU6050_GYRO_FULL_SCALE = math.radians(250.0)                # rad/s, the lab's ±250 °/s
 # datasheet: sensitivity scale factor tolerance ±3 % (cross-axis sensitivity ±2 %)
 MPU6050_GYRO_SCALE_ERROR = 0.03
+# datasheet: accelerometer sensitivity initial calibration tolerance ±3 % (each axis)
+MPU6050_ACCEL_GAIN_ERROR = 0.03
 # datasheet: initial zero-rate output tolerance ±20 °/s (the bias before any calibration)
 MPU6050_GYRO_BIAS_TOLERANCE = math.radians(20.0)
 
@@ -180,6 +196,7 @@ KALMAN_RANGES = {
     'max_gap': (0.001, 3600.0),                # s
     'scale_correlation_time': (0.0, 100.0),    # s; 0 = the gyro's scale is not learned
     'drift_noise_factor': (1.0, 1000.0),       # 1 = the drift check is off
+    'accel_gain_error': (0.0, 0.3),            # fraction; 0 = the gains are not learned
 }
 
 
@@ -210,6 +227,7 @@ class KalmanParams:
     max_gap: float = 0.5          # s; a longer stamp gap is not integrated
     scale_correlation_time: float = 30.0   # s, τ_c (crossval); 0 = scale not learned
     drift_noise_factor: float = 10.0   # on N_g where the gyro frame drifts (crossval); 1 = off
+    accel_gain_error: float = MPU6050_ACCEL_GAIN_ERROR   # σ_a, fraction; 0 = not learned
 
     def __post_init__(self) -> None:
         for name, (low, high) in KALMAN_RANGES.items():
@@ -240,6 +258,7 @@ def coefficients(p: KalmanParams) -> np.ndarray:
     c[kernel.FOLLOW_TIME] = p.bias_follow_time
     c[kernel.SCALE_CORRELATION] = p.scale_correlation_time
     c[kernel.DRIFT_NOISE_FACTOR] = p.drift_noise_factor
+    c[kernel.GAIN_ERROR] = p.accel_gain_error
     return c
 
 
@@ -250,7 +269,16 @@ def initial_state(p: KalmanParams) -> np.ndarray:
     x[kernel.BIAS_VAR] = p.gyro_bias_sigma ** 2
     x[kernel.DRIFT_FACTOR] = 1.0
     start_scale(x, p.gyro_scale_error)
+    start_accel_gains(x, p.accel_gain_error)
     return x
+
+
+def start_accel_gains(x, gain_error: float) -> None:
+    """Set δ = 0 and P_δ = σ_a²·I (σ_a = gain_error) in state x."""
+    for i in range(3):
+        x[kernel.GAIN + i] = 0.0
+        for j in range(3):
+            x[kernel.GAIN_VAR + 3 * i + j] = gain_error ** 2 if i == j else 0.0
 
 
 def start_scale(x, scale_error: float) -> None:
@@ -306,6 +334,8 @@ class TiltKalman(_TiltEstimator):
                 # the scale is learned anew under the new prior (or not at all), and a clip
                 # found later restores that start, not the old scale
                 start_scale(self._state, value.gyro_scale_error)
+            if old.accel_gain_error != value.accel_gain_error:
+                start_accel_gains(self._state, value.accel_gain_error)
 
     def reset(self) -> None:
         """Restart: forget the up direction and the learned bias."""
@@ -323,6 +353,11 @@ class TiltKalman(_TiltEstimator):
     def gyro_scale(self) -> float:
         """Return m, the gyro's learned scale-factor error (the rate is (1 + m)·(ω − b_r))."""
         return float(self._state[kernel.SCALE])
+
+    @property
+    def accel_gains(self) -> tuple[float, float, float]:
+        """Return δ, the accelerometer's learned gain errors (x y z; a is read as (1 + δ)·a)."""
+        return tuple(float(d) for d in self._state[kernel.GAIN:kernel.GAIN + 3])
 
     def update(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> float | None:
         """Filter one sample (t s, gyro rad/s, accel m/s², x y z); return θ (rad) or None."""

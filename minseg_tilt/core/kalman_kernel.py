@@ -82,6 +82,14 @@ DRIFT_LONG = 147    # rad², the same DRIFT_LAG_LONG apart
 DRIFT_PAIRS = 148   # (2) pairs in each mean (its memory: at most DRIFT_MEMORY)
 DRIFT_FACTOR = 150  # the factor on N_g the gains use now (1 until the check finds a drift)
 DRIFT_RING = 151    # (3·(DRIFT_LAG_LONG + 1)) block directions, a ring (STATE_SIZE below)
+# the accelerometer's per-axis gains (:func:`_accel_gains`): a is read as (1 + δ)·a
+GAIN = 250          # (3) δ
+GAIN_VAR = 253      # (9) P_δ, 3 × 3, row-major
+GAIN_SUM = 262      # (9) the block's Σ A·e_i·r_i (r = a/g as read): three columns
+GAIN_NORM = 271     # (2) the block's Σ|m| and Σ|m|² (m = (1 + δ)·r)
+GAIN_COUNT = 273    # samples in the block
+GAIN_START = 274    # s, the clock at the block's start
+GAIN_VALID = 275    # 1 while no clipped sample or seed has spoiled the block
 # a dt within this of dt_c, in units of the largest rate's time, is expanded about dt_c
 # (the third-order series of exp is exact in double there) instead of recomputed: stamps
 # that jitter (a device clock read in µs) then cost no exponential per sample
@@ -147,7 +155,16 @@ DRIFT_LAG_SHORT = 8     # blocks
 DRIFT_LAG_LONG = 32     # blocks
 DRIFT_RATIO = 3.0
 DRIFT_MEMORY = 300.0    # pairs
-STATE_SIZE = DRIFT_RING + 3 * (DRIFT_LAG_LONG + 1)
+STATE_SIZE = GAIN_VALID + 1
+
+# The accelerometer's gains (:func:`_accel_gains`) are learned a block of GAIN_BLOCK at a
+# time. The block must be long against the body's own velocity changes, whose average
+# over it, Δv/(g·T), adds (Δv/(g·T))² to |F|² (hand-held BROAD trials: the block's mean
+# of 1 − |F|² is 0.005 more negative at 1 s than at 4 s), and short against the
+# orientation's changes, which are what tell the axes apart (the Song rig reverses every
+# 3.9 s: over 4 s blocks the columns G hardly differ from block to block).
+GAIN_BLOCK = 2.0   # s
+assert DRIFT_RING + 3 * (DRIFT_LAG_LONG + 1) <= GAIN
 
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
@@ -169,7 +186,8 @@ CLIP_DETECTION = 15   # 1 = find the clipping level from the data when SATURATIO
 FOLLOW_TIME = 16      # s: before any rest, b_r,x follows the learned b_x with it (0 = never)
 SCALE_CORRELATION = 17   # τ_c, s: the disturbance's correlation time in m's update; 0 = off
 DRIFT_NOISE_FACTOR = 18  # the factor on N_g where the drift check finds a drift (1 = off)
-COEFFICIENT_SIZE = 19
+GAIN_ERROR = 19       # σ_a: the accelerometer's per-axis gain tolerance (fraction); 0 = off
+COEFFICIENT_SIZE = 20
 
 
 @njit
@@ -284,6 +302,12 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     g = c[GRAVITY]
     ay -= c[ACCEL_BIAS_Y]
     az -= c[ACCEL_BIAS_Z]
+    learning_gains = c[GAIN_ERROR] > 0.0
+    read_x, read_y, read_z = ax / g, ay / g, az / g   # as read, in g
+    if learning_gains:
+        ax *= 1.0 + x[GAIN]
+        ay *= 1.0 + x[GAIN + 1]
+        az *= 1.0 + x[GAIN + 2]
     # measurement: the specific force in g, and | |a| − g |² (m²/s⁴)
     mx, my, mz = ax / g, ay / g, az / g
     excess = math.sqrt(ax * ax + ay * ay + az * az) - g
@@ -492,7 +516,86 @@ def step(x, c, ok: bool, dt: float, gx: float, gy: float, gz: float,
     x[B], x[B + 1], x[B + 2] = bx, by, bz
     if c[DRIFT_NOISE_FACTOR] != 1.0:
         _drift(x, c, ok, px, py, pz, s, k, kappa, clock)
+    if learning_gains:
+        _accel_gains(x, c, ok, saturated, px, py, pz, s, k, kappa, read_x, read_y, read_z,
+                     mx, my, mz, clock)
     return math.atan2(uy, uz)
+
+
+@njit
+def _accel_gains(x, c, ok: bool, saturated: bool, px: float, py: float, pz: float, s: float,
+                 k: float, kappa: float, rx: float, ry: float, rz: float, mx: float,
+                 my: float, mz: float, clock: float) -> None:
+    """
+    Advance the accelerometer's gain learning by one sample (r as read, m corrected; in g).
+
+    Over a block, F = Σ A·m / n (the specific force averaged in the gyro-propagated frame,
+    A the turn from each sample to now) is gravity alone, |F| = 1, for any motion whose
+    velocity stays bounded: what the body's own accelerations add averages out there. With
+    m = (1 + δ)·r each axis, F(Δδ) = F + Σ_i G_i·Δδ_i (G_i = Σ A·e_i·r_i / n), so
+    1 − |F|² = H·Δδ with H_i = 2·F·G_i: a scalar Kalman update of δ a block. Its noise is
+    the white noise of F, 2·N_a²/(g²·T), and the spread of |m| over the block (what the
+    motion adds to F is at most the size of its accelerations, which |m| shows along
+    gravity).
+    """
+    if not ok:
+        x[GAIN_VALID] = 1.0
+        _start_gain_block(x, clock)
+    else:
+        for column in range(3):
+            j = GAIN_SUM + 3 * column
+            x[j], x[j + 1], x[j + 2] = turned(px, py, pz, s, k, kappa, x[j], x[j + 1], x[j + 2])
+        if saturated:
+            x[GAIN_VALID] = 0.0
+    x[GAIN_SUM] += rx
+    x[GAIN_SUM + 4] += ry
+    x[GAIN_SUM + 8] += rz
+    norm = math.sqrt(mx * mx + my * my + mz * mz)
+    x[GAIN_NORM] += norm
+    x[GAIN_NORM + 1] += norm * norm
+    x[GAIN_COUNT] += 1.0
+    if clock - x[GAIN_START] < GAIN_BLOCK:
+        return
+    n = x[GAIN_COUNT]
+    if x[GAIN_VALID] > 0.0 and n > 1.0:
+        fx = fy = fz = 0.0
+        for i in range(3):
+            j = GAIN_SUM + 3 * i
+            scale = (1.0 + x[GAIN + i]) / n
+            fx += x[j] * scale
+            fy += x[j + 1] * scale
+            fz += x[j + 2] * scale
+        h = [0.0, 0.0, 0.0]
+        for i in range(3):
+            j = GAIN_SUM + 3 * i
+            h[i] = 2.0 * (fx * x[j] + fy * x[j + 1] + fz * x[j + 2]) / n
+        residual = 1.0 - (fx * fx + fy * fy + fz * fz)
+        mean = x[GAIN_NORM] / n
+        spread = max(x[GAIN_NORM + 1] / n - mean * mean, 0.0)
+        g = c[GRAVITY]
+        expected = (2.0 * c[ACCEL_NOISE] * c[ACCEL_NOISE] / (g * g * (clock - x[GAIN_START]))
+                    + spread)
+        q = [0.0, 0.0, 0.0]
+        for i in range(3):
+            for j in range(3):
+                q[i] += x[GAIN_VAR + 3 * i + j] * h[j]
+            expected += h[i] * q[i]
+        bound = SCALE_BOUND * c[GAIN_ERROR]
+        for i in range(3):
+            x[GAIN + i] = min(max(x[GAIN + i] + q[i] * residual / expected, -bound), bound)
+            for j in range(3):
+                x[GAIN_VAR + 3 * i + j] -= q[i] * q[j] / expected
+    x[GAIN_VALID] = 1.0
+    _start_gain_block(x, clock)
+
+
+@njit
+def _start_gain_block(x, clock: float) -> None:
+    """Empty the gain learning's block sums and start the next block at ``clock`` (s)."""
+    for i in range(9):
+        x[GAIN_SUM + i] = 0.0
+    x[GAIN_NORM] = x[GAIN_NORM + 1] = x[GAIN_COUNT] = 0.0
+    x[GAIN_START] = clock
 
 
 @njit

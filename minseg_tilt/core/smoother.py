@@ -71,9 +71,11 @@ atan2(a_y, a_z) less the offsets) averaged over the same window, r' = ⟨ε²⟩
 Where the disturbance is white it is counted in both terms (σ is then conservative). The
 passes learn the gyro's scale factor against the accelerometer (m, the kernel's); which of
 the two sensors holds the angle's true scale no sensor tells, so (m·θ)² is added (m the
-RMS of the passes' last estimates; a rule of thumb, θ counted from the level). A wrong
-accelerometer offset, or a scale or timing error of the reference itself, is in none of
-these.
+RMS of the passes' last estimates; a rule of thumb, θ counted from the level). The
+passes also learn the accelerometer's per-axis gains (the kernel's δ, constants of the
+sensor): the mean of what the two learned by their ends corrects the specific force of
+the whole recording before the accelerometer path. A wrong accelerometer offset, or a
+scale or timing error of the reference itself, is in none of these.
 
 A gyro whose full scale is not configured (gyro_full_scale 0) has its clipping level
 found once over the whole recording (:func:`recording_clip_level`) for both passes: the
@@ -245,7 +247,8 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     if len(kept) == 0:
         return Smoothed(tilt, std, forward, backward)
     ahead = PassRun(*(values[finite] for values in (
-        ahead.tilt, ahead.bias, ahead.bias_var, ahead.rest_bias, ahead.bias_yz, ahead.scale)))
+        ahead.tilt, ahead.bias, ahead.bias_var, ahead.rest_bias, ahead.bias_yz, ahead.scale)),
+        ahead.accel_gains)
     forward[kept] = ahead.tilt
     tk, rate, a = t[kept], gyro[kept], accel[kept]
     seed, last, dt = _stretches(tk, p)
@@ -255,6 +258,10 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
                       replace(p, gyro_bias=-p.gyro_bias))
     backward_kept = behind.tilt[reverse]
     backward[kept] = backward_kept
+    # the accelerometer's gains are a constant of the sensor: what both passes learned over
+    # the whole recording applies to all of it
+    offsets = np.array([0.0, p.accel_bias_y, p.accel_bias_z])
+    a = offsets + (a - offsets) * (1.0 + 0.5 * (ahead.accel_gains + behind.accel_gains))
     clipped_f = _clipped(rate, p)
     clipped_b = _clipped(rate_back, p)
     clock = np.cumsum(dt)
@@ -280,7 +287,6 @@ def smooth(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     variance_b = scale * model_b + drift_b
     combined = np.where(both, variance_f * variance_b / (variance_f + variance_b), variance_f)
     # the tilt: the gyro less the bias of both passes, the accelerometer path both ways
-    offsets = np.array([0.0, p.accel_bias_y, p.accel_bias_z])
     accel_tilt = np.arctan2(a[:, 1] - offsets[1], a[:, 2] - offsets[2])
     bias_variances = _bias_variances(
         (ahead.tilt, backward_kept), (_counts(seed), _counts(start_b[reverse])[reverse]),
@@ -324,6 +330,7 @@ class PassRun:
     rest_bias: np.ndarray   # (N,) rad/s, the rest bias b_r,x the pre-filter turns with
     bias_yz: np.ndarray     # (N, 2) rad/s, the learned y and z gyro biases
     scale: np.ndarray       # (N,) the learned gyro scale-factor error m (fraction)
+    accel_gains: np.ndarray   # (3,) the accelerometer's gain errors δ after the last sample
 
 
 def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
@@ -341,7 +348,7 @@ def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     out = ([np.full(n, np.nan) for _ in range(4)] + [np.full((n, 2), np.nan)]
            + [np.full(n, np.nan)])
     if len(used) == 0:
-        return PassRun(*out)
+        return PassRun(*out, np.zeros(3))
     x, c = initial_state(params), coefficients(params)
     if not COMPILED:
         x, c = x.tolist(), c.tolist()
@@ -352,7 +359,7 @@ def run_pass(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
                        *figures)
     for target, values in zip(out, figures):
         target[used] = values
-    return PassRun(*out)
+    return PassRun(*out, np.array(x[kernel.GAIN:kernel.GAIN + 3], dtype=float))
 
 
 def _learned_scale(ahead: PassRun, behind: PassRun) -> float:
