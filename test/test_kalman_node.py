@@ -76,26 +76,20 @@ def test_kalman_node_parameters_are_live_ranged_and_reset_restarts(ros):
     assert wait_for(lambda: node.estimator.gyro_bias == (0.0, 0.0, 0.0))
 
 
-def test_the_drift_check_is_tuned_live_and_a_factor_below_one_is_refused(ros):
+@pytest.mark.parametrize('name, default, refused, taken', [
+    ('drift_noise_factor', 10.0, 0.5, 1.0),   # a factor below one; 1 turns the check off
+    ('accel_gain_error', 0.03, 0.5, 0.0),     # past 30 %; 0 stops learning the gains
+])
+def test_a_tuning_past_its_range_is_refused_and_one_within_it_is_taken_live(
+        ros, name, default, refused, taken):
     node = ros.start(KalmanEstimatorNode)
-    assert node.estimator.params.drift_noise_factor == 10.0
-    bad = ros.set_parameters('kalman_estimator', [Parameter('drift_noise_factor', value=0.5)])
-    assert not bad[0].successful and 'drift_noise_factor' in bad[0].reason
-    assert node.estimator.params.drift_noise_factor == 10.0
-    ok = ros.set_parameters('kalman_estimator', [Parameter('drift_noise_factor', value=1.0)])
+    assert getattr(node.estimator.params, name) == default
+    bad = ros.set_parameters('kalman_estimator', [Parameter(name, value=refused)])
+    assert not bad[0].successful and name in bad[0].reason
+    assert getattr(node.estimator.params, name) == default
+    ok = ros.set_parameters('kalman_estimator', [Parameter(name, value=taken)])
     assert ok[0].successful
-    assert wait_for(lambda: node.estimator.params.drift_noise_factor == 1.0)
-
-
-def test_the_accelerometer_gain_tolerance_is_tuned_live_and_one_past_its_range_is_refused(ros):
-    node = ros.start(KalmanEstimatorNode)
-    assert node.estimator.params.accel_gain_error == 0.03
-    bad = ros.set_parameters('kalman_estimator', [Parameter('accel_gain_error', value=0.5)])
-    assert not bad[0].successful and 'accel_gain_error' in bad[0].reason
-    assert node.estimator.params.accel_gain_error == 0.03
-    ok = ros.set_parameters('kalman_estimator', [Parameter('accel_gain_error', value=0.0)])
-    assert ok[0].successful
-    assert wait_for(lambda: node.estimator.params.accel_gain_error == 0.0)
+    assert wait_for(lambda: getattr(node.estimator.params, name) == taken)
 
 
 WITHOUT_NUMBA = """
