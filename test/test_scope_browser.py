@@ -122,8 +122,10 @@ def test_dragging_alpha_sets_the_node_and_the_estimate_follows(page, ros):
     thumb = slider.find_element(By.CSS_SELECTOR, '.q-slider__thumb')
     page.execute_script('arguments[0].scrollIntoView({block: "center"})', slider)
     to_left_end = slider.location['x'] - thumb.location['x'] - thumb.size['width']
-    ActionChains(page).click_and_hold(thumb).move_by_offset(to_left_end // 2, 0).move_by_offset(
-        to_left_end - to_left_end // 2, 0).release().perform()
+    # a drag at a hand's pace: the slider sees each step before the next and the release
+    ActionChains(page).click_and_hold(thumb).pause(0.1).move_by_offset(
+        to_left_end // 2, 0).pause(0.1).move_by_offset(
+        to_left_end - to_left_end // 2, 0).pause(0.1).release().perform()
     assert wait_for(lambda: ros.get_parameters(COMPLEMENTARY, ['alpha']) == [0.0], 10.0)
     assert wait_for(lambda: alpha_entry(page).get_attribute('value') == '0', 10.0)
     time.sleep(1.0)  # the sets of the drag all answered: the node keeps the last one
