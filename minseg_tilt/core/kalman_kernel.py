@@ -156,6 +156,7 @@ DRIFT_LAG_LONG = 32     # blocks
 DRIFT_RATIO = 3.0
 DRIFT_MEMORY = 300.0    # pairs
 STATE_SIZE = GAIN_VALID + 1
+assert DRIFT_RING + 3 * (DRIFT_LAG_LONG + 1) <= GAIN   # the drift ring ends before the gains
 
 # The accelerometer's gains (:func:`_accel_gains`) are learned a block of GAIN_BLOCK at a
 # time. The block must be long against the body's own velocity changes, whose average
@@ -164,7 +165,6 @@ STATE_SIZE = GAIN_VALID + 1
 # orientation's changes, which are what tell the axes apart (the Song rig reverses every
 # 3.9 s: over 4 s blocks the columns G hardly differ from block to block).
 GAIN_BLOCK = 2.0   # s
-assert DRIFT_RING + 3 * (DRIFT_LAG_LONG + 1) <= GAIN
 
 # coefficients c: indices
 GYRO_NOISE = 0        # N_g, rad/s/√Hz
@@ -539,7 +539,6 @@ def _accel_gains(x, c, ok: bool, saturated: bool, px: float, py: float, pz: floa
     gravity).
     """
     if not ok:
-        x[GAIN_VALID] = 1.0
         _start_gain_block(x, clock)
     else:
         for column in range(3):
@@ -585,7 +584,6 @@ def _accel_gains(x, c, ok: bool, saturated: bool, px: float, py: float, pz: floa
             x[GAIN + i] = min(max(x[GAIN + i] + q[i] * residual / expected, -bound), bound)
             for j in range(3):
                 x[GAIN_VAR + 3 * i + j] -= q[i] * q[j] / expected
-    x[GAIN_VALID] = 1.0
     _start_gain_block(x, clock)
 
 
@@ -596,6 +594,7 @@ def _start_gain_block(x, clock: float) -> None:
         x[GAIN_SUM + i] = 0.0
     x[GAIN_NORM] = x[GAIN_NORM + 1] = x[GAIN_COUNT] = 0.0
     x[GAIN_START] = clock
+    x[GAIN_VALID] = 1.0
 
 
 @njit
